@@ -1,0 +1,133 @@
+"""Control, learning rule: natural actor-critic with advantage parameters (Bhatnagar et al. 2009, Algorithm 3),
+applied to the tanh actor of :mod:`pursuit.control.policy` with a linear critic on the 528 features.
+
+One transition (s, a, r, s') per call, batched over B independent trials (ALGORITHMS.md §6.3-6.5):
+
+    J  ← (1-η_J) J + η_J r                            average reward
+    δ  = r - J + ξ V(s') - V(s)                       TD error (ξ = 0.3, AEC convention)
+    v  ← v + α_v δ f(s)                               critic, normalised LMS step α_v = α_v0 / max(E‖f‖², ‖f‖²)
+    w  ← w + α_n (δ - ψᵀw) ψ                          advantage fit, α_n = α_n0 / max(E‖ψ‖², ‖ψ‖²)
+    θ  ← (1 - α_p λ) θ + α_p w                        actor along the natural gradient, with L2 decay
+
+The two axes form one product policy: ψ = [ψ_pan; ψ_tilt] and ψᵀw sums over both (ALGORITHMS.md §11 #10);
+``joint_axes = false`` gives each axis its own advantage fit instead. TUNING.md §1/§8 measured α_p = 0.1 as
+the step that learns (1e-3 does not).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from pursuit.config import Validated, param
+from pursuit.control.policy import ActorConfig, ActorLayout, N_AXES, init_actor
+
+
+@dataclass(frozen=True, kw_only=True)
+class NacConfig(Validated):
+    """Step sizes of the natural actor-critic (TUNING.md §8 recommended start)."""
+
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    actor_step: float = param(0.1, low=0.0, doc="alpha_p; TUNING.md §1: 0.1 learns, 1e-3 does not")
+    critic_step: float = param(0.05, low=0.0, doc="alpha_v0, divided by max(E|f|^2, |f|^2)")
+    advantage_step: float = param(0.01, low=0.0, doc="alpha_n0, divided by max(E|psi|^2, |psi|^2)")
+    average_reward_step: float = param(0.01, low=0.0, high=1.0, doc="eta_J")
+    discount: float = param(0.3, low=0.0, high=1.0, doc="xi: weight of V(s') in the TD error (AEC code)")
+    actor_decay: float = param(0.01, low=0.0, doc="lambda: L2 decay, multiplied by alpha_p")
+    norm_ema_rate: float = param(1e-3, low=0.0, high=1.0, low_open=True, doc="rate of the E|f|^2, E|psi|^2 averages")
+    joint_axes: bool = param(True, doc="one advantage fit for the (pan, tilt) product policy")
+
+
+@dataclass
+class NacState:
+    """Everything the controller learns (B trials). Plain tensors only, so it checkpoints with weights_only."""
+
+    theta: Tensor  # (B, 2, n_params) actor
+    advantage: Tensor  # (B, 2, n_params) w
+    critic: Tensor  # (B, n_features + 1) v with the bias last
+    average_reward: Tensor  # (B,) J
+    feature_sq_ema: Tensor  # (B,) E‖f‖²
+    psi_sq_ema: Tensor  # (B,) E‖ψ‖²
+    n_updates: Tensor  # (B,) int64
+
+
+def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") -> NacState:
+    """Actor by :func:`init_actor`, critic and advantage weights at zero."""
+    theta = init_actor(cfg.actor, n_trials, gen, device)
+    n_features = cfg.actor.n_visual + cfg.actor.n_proprio
+    zeros = torch.zeros(n_trials, device=device)
+    return NacState(
+        theta=theta,
+        advantage=torch.zeros_like(theta),
+        critic=torch.zeros(n_trials, n_features + 1, device=device),
+        average_reward=zeros.clone(),
+        feature_sq_ema=zeros.clone(),
+        psi_sq_ema=zeros.clone(),
+        n_updates=torch.zeros(n_trials, dtype=torch.int64, device=device),
+    )
+
+
+def critic_value(state: NacState, features: Tensor) -> Tensor:
+    """V(s) = vᵀf + v0. features: (B, 528) -> (B,)."""
+    return (state.critic[:, :-1] * features).sum(-1) + state.critic[:, -1]
+
+
+def _ema(cfg: NacConfig, ema: Tensor, value: Tensor, n: Tensor) -> Tensor:
+    # exact running mean for the first 1/rate samples, then an EMA (TUNING.md §6 item 2: avoids early blow-ups)
+    rate = torch.maximum(1.0 / (n + 1).to(value.dtype), torch.full_like(value, cfg.norm_ema_rate))
+    return ema + rate * (value - ema)
+
+
+def nac_update(
+    cfg: NacConfig,
+    state: NacState,
+    features_prev: Tensor,
+    psi_prev: Tensor,
+    reward: Tensor,
+    features: Tensor,
+    allowed: Tensor,
+) -> tuple[NacState, dict[str, Tensor]]:
+    """One NAC step for the transition (s_prev, a_prev, reward, s).
+
+    Args:
+        features_prev: (B, 528) f(s_prev); psi_prev: (B, 2, n_params) ψ of the action taken in s_prev.
+        reward: (B,) r for that action; features: (B, 528) f(s).
+        allowed: (B,) bool; False skips the update (first step after a reset: the frames are unrelated).
+
+    Returns:
+        The new state and diagnostics (δ, ‖w‖) per trial.
+    """
+    n = state.n_updates
+    f_sq = (features_prev**2).sum(-1) + 1.0  # +1: the bias input
+    psi_sq = (psi_prev**2).sum((-2, -1))
+    f_ema = _ema(cfg, state.feature_sq_ema, f_sq, n)
+    psi_ema = _ema(cfg, state.psi_sq_ema, psi_sq, n)
+    avg = state.average_reward + cfg.average_reward_step * (reward - state.average_reward)
+    delta = reward - avg + cfg.discount * critic_value(state, features) - critic_value(state, features_prev)
+    alpha_v = cfg.critic_step / torch.maximum(f_ema, f_sq)
+    alpha_n = cfg.advantage_step / torch.maximum(psi_ema, psi_sq).clamp_min(1e-12)
+    f_aug = torch.cat([features_prev, torch.ones_like(features_prev[:, :1])], dim=-1)
+    critic = state.critic + (alpha_v * delta)[:, None] * f_aug
+    fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
+    if cfg.joint_axes:
+        fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)
+    advantage = state.advantage + (alpha_n[:, None] * (delta[:, None] - fit))[..., None] * psi_prev
+    theta = (1 - cfg.actor_step * cfg.actor_decay) * state.theta + cfg.actor_step * advantage
+    keep = allowed.to(torch.bool)
+    new = NacState(
+        theta=torch.where(keep[:, None, None], theta, state.theta),
+        advantage=torch.where(keep[:, None, None], advantage, state.advantage),
+        critic=torch.where(keep[:, None], critic, state.critic),
+        average_reward=torch.where(keep, avg, state.average_reward),
+        feature_sq_ema=torch.where(keep, f_ema, state.feature_sq_ema),
+        psi_sq_ema=torch.where(keep, psi_ema, state.psi_sq_ema),
+        n_updates=n + keep.to(n.dtype),
+    )
+    return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)), "advantage_norm": advantage.norm(dim=(-2, -1))}
+
+
+def n_actor_params(cfg: NacConfig) -> int:
+    """Parameters per axis (about 27.6k at the paper's sizes)."""
+    return ActorLayout.of(cfg.actor).n_params

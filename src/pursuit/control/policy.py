@@ -1,0 +1,167 @@
+"""Control, actor: the eye controller network of the paper's Eq. 8-10, one network per axis (pan, tilt).
+
+    z_k = W2ᵀ tanh(W1ᵀ φ_v + b1) + W5ᵀ tanh(W4ᵀ tanh(W3ᵀ φ_p + b3) + b4) + b_out       (Eq. 10)
+    π_k = softmax(z_k / τ)                                                             (Eq. 9)
+
+Parameters live in ONE flat tensor ``theta`` of shape (B, 2, n_params) (B independent trials, 2 axes), so the
+natural actor-critic can treat θ, its compatible features ψ = ∇_θ log π(a) and the advantage weights w as plain
+vectors. :class:`ActorLayout` gives named views into it. ψ is computed by explicit back-propagation (no autograd
+graph per step): it is cheap, exact (tested against finite differences) and batched.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from pursuit.config import Validated, param
+
+N_AXES = 2  # pan, tilt
+N_ACTIONS = 11
+ACTIONS_DEG = (-1.6, -0.8, -0.4, -0.2, -0.1, 0.0, 0.1, 0.2, 0.4, 0.8, 1.6)  # Eq. 7, deg/sample^2
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActorConfig(Validated):
+    """Shapes and initialisation of the actor (Eq. 10)."""
+
+    n_visual: int = param(512, low=1, doc="size of phi_v (2 scales x 256 stage-2 nodes)")
+    n_proprio: int = param(16, low=1, doc="size of phi_p")
+    n_hidden_visual: int = param(50, low=1, doc="visual hidden layer (W1)")
+    n_hidden_proprio: int = param(25, low=1, doc="both proprioceptive hidden layers (W3, W4)")
+    temperature: float = param(1.0, low=0.0, low_open=True, doc="softmax temperature tau (Eq. 9)")
+    output_init_scale: float = param(0.1, low=0.0, doc="output layers start at this x Xavier, so pi starts near uniform")
+
+
+@dataclass(frozen=True)
+class ActorLayout:
+    """Offsets of each layer inside the flat parameter vector; ``views`` returns shaped views."""
+
+    shapes: tuple[tuple[str, tuple[int, ...]], ...]
+
+    @staticmethod
+    def of(cfg: ActorConfig) -> "ActorLayout":
+        v, p, hv, hp, a = cfg.n_visual, cfg.n_proprio, cfg.n_hidden_visual, cfg.n_hidden_proprio, N_ACTIONS
+        return ActorLayout(
+            (
+                ("W1", (v, hv)), ("b1", (hv,)), ("W2", (hv, a)),
+                ("W3", (p, hp)), ("b3", (hp,)), ("W4", (hp, hp)), ("b4", (hp,)), ("W5", (hp, a)),
+                ("b_out", (a,)),
+            )
+        )
+
+    @property
+    def n_params(self) -> int:
+        return sum(math.prod(s) for _, s in self.shapes)
+
+    def views(self, flat: Tensor) -> dict[str, Tensor]:
+        """Named views of ``flat`` (..., n_params) as (..., *shape); writing into a view writes into ``flat``."""
+        out, offset = {}, 0
+        for name, shape in self.shapes:
+            size = math.prod(shape)
+            out[name] = flat[..., offset : offset + size].view(*flat.shape[:-1], *shape)
+            offset += size
+        return out
+
+
+def init_actor(cfg: ActorConfig, n_trials: int, gen: torch.Generator, device="cpu") -> Tensor:
+    """Xavier-uniform weights, zero biases, output layers scaled by ``output_init_scale`` (ALGORITHMS.md §6.5).
+
+    Returns:
+        theta: (B, 2, n_params) float32.
+    """
+    layout = ActorLayout.of(cfg)
+    theta = torch.zeros(n_trials, N_AXES, layout.n_params)
+    views = layout.views(theta)
+    for name, shape in layout.shapes:
+        if name.startswith("W"):
+            bound = math.sqrt(6.0 / (shape[0] + shape[1]))
+            if name in ("W2", "W5"):
+                bound *= cfg.output_init_scale
+            views[name].copy_((torch.rand(views[name].shape, generator=gen) * 2 - 1) * bound)
+    return theta.to(device)
+
+
+@dataclass
+class ActorForward:
+    """Activations kept for back-propagation. Shapes: B trials, 2 axes."""
+
+    phi_v: Tensor  # (B, n_visual)
+    phi_p: Tensor  # (B, n_proprio)
+    h1: Tensor  # (B, 2, n_hidden_visual)
+    g1: Tensor  # (B, 2, n_hidden_proprio)
+    g2: Tensor  # (B, 2, n_hidden_proprio)
+    probs: Tensor  # (B, 2, 11)
+
+
+def actor_forward(cfg: ActorConfig, theta: Tensor, phi_v: Tensor, phi_p: Tensor) -> ActorForward:
+    """Action probabilities of both axes (Eq. 9-10).
+
+    Args:
+        theta: (B, 2, n_params) flat actor parameters.
+        phi_v: (B, n_visual) normalised visual features.
+        phi_p: (B, n_proprio) normalised proprioceptive features.
+    """
+    w = ActorLayout.of(cfg).views(theta)
+    h1 = torch.tanh(torch.einsum("bi,bkih->bkh", phi_v, w["W1"]) + w["b1"])
+    g1 = torch.tanh(torch.einsum("bi,bkih->bkh", phi_p, w["W3"]) + w["b3"])
+    g2 = torch.tanh(torch.einsum("bkh,bkhj->bkj", g1, w["W4"]) + w["b4"])
+    z = torch.einsum("bkh,bkha->bka", h1, w["W2"]) + torch.einsum("bkh,bkha->bka", g2, w["W5"]) + w["b_out"]
+    return ActorForward(phi_v, phi_p, h1, g1, g2, torch.softmax(z / cfg.temperature, dim=-1))
+
+
+def log_prob_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, actions: Tensor) -> Tensor:
+    """Compatible features ψ = ∇_θ log π_k(a_k | s) of each axis, by back-propagation (ALGORITHMS.md §6.4).
+
+    Args:
+        theta: (B, 2, n_params).
+        fwd: the forward pass that chose ``actions``.
+        actions: (B, 2) int64 action indices.
+
+    Returns:
+        psi: (B, 2, n_params), laid out like ``theta``.
+    """
+    layout = ActorLayout.of(cfg)
+    w = layout.views(theta)
+    psi = torch.empty_like(theta)
+    g = layout.views(psi)
+    onehot = torch.nn.functional.one_hot(actions, N_ACTIONS).to(theta.dtype)
+    dz = (onehot - fwd.probs) / cfg.temperature  # (B,2,11): d log π_a / d z
+    g["b_out"].copy_(dz)
+    g["W2"].copy_(fwd.h1[..., :, None] * dz[..., None, :])
+    g["W5"].copy_(fwd.g2[..., :, None] * dz[..., None, :])
+    dh1 = torch.einsum("bkha,bka->bkh", w["W2"], dz) * (1 - fwd.h1**2)
+    g["b1"].copy_(dh1)
+    g["W1"].copy_(fwd.phi_v[:, None, :, None] * dh1[..., None, :])
+    dg2 = torch.einsum("bkha,bka->bkh", w["W5"], dz) * (1 - fwd.g2**2)
+    g["b4"].copy_(dg2)
+    g["W4"].copy_(fwd.g1[..., :, None] * dg2[..., None, :])
+    dg1 = torch.einsum("bkhj,bkj->bkh", w["W4"], dg2) * (1 - fwd.g1**2)
+    g["b3"].copy_(dg1)
+    g["W3"].copy_(fwd.phi_p[:, None, :, None] * dg1[..., None, :])
+    return psi
+
+
+def sample_actions(probs: Tensor, gen: torch.Generator, greedy: bool = False) -> Tensor:
+    """Draw one action per axis (Eq. 8), or take the most probable one.
+
+    Args:
+        probs: (B, 2, 11).
+
+    Returns:
+        (B, 2) int64 action indices into :data:`ACTIONS_DEG`.
+    """
+    if greedy:
+        return probs.argmax(dim=-1)
+    # inverse-CDF sampling with one uniform per axis: a single generator call per step, reproducible
+    u = torch.rand(probs.shape[:-1], generator=gen, device=probs.device, dtype=probs.dtype)
+    cdf = probs.cumsum(dim=-1)
+    return torch.searchsorted(cdf, u[..., None]).squeeze(-1).clamp_(max=N_ACTIONS - 1)
+
+
+def entropy(probs: Tensor) -> Tensor:
+    """Policy entropy per axis in nats, (B, 2)."""
+    return -(probs * probs.clamp_min(1e-12).log()).sum(-1)

@@ -1,0 +1,97 @@
+"""Actor gradients and the natural actor-critic on a problem with a known optimum."""
+
+import torch
+
+from pursuit.control.nac import NacConfig, critic_value, init_nac, nac_update
+from pursuit.control.policy import (
+    ActorConfig,
+    actor_forward,
+    entropy,
+    init_actor,
+    log_prob_gradient,
+    sample_actions,
+)
+
+SMALL = ActorConfig(n_visual=6, n_proprio=4, n_hidden_visual=5, n_hidden_proprio=3, output_init_scale=1.0)
+
+
+def test_log_prob_gradient_matches_finite_differences():
+    gen = torch.Generator().manual_seed(0)
+    theta = init_actor(SMALL, 2, gen).double()
+    theta += 0.3 * torch.randn(theta.shape, generator=gen, dtype=torch.float64)
+    phi_v = torch.randn(2, 6, generator=gen, dtype=torch.float64)
+    phi_p = torch.randn(2, 4, generator=gen, dtype=torch.float64)
+    actions = torch.tensor([[0, 7], [10, 3]])
+
+    def log_pi(th):
+        probs = actor_forward(SMALL, th, phi_v, phi_p).probs
+        return probs.gather(-1, actions[..., None]).squeeze(-1).log()  # (B, 2)
+
+    psi = log_prob_gradient(SMALL, theta, actor_forward(SMALL, theta, phi_v, phi_p), actions)
+    eps = 1e-6
+    for idx in torch.randperm(theta.shape[-1], generator=gen)[:40]:
+        bump = torch.zeros_like(theta)
+        bump[..., idx] = eps
+        numeric = (log_pi(theta + bump) - log_pi(theta - bump)) / (2 * eps)
+        assert torch.allclose(psi[..., idx], numeric, atol=1e-7), idx
+
+
+def test_initial_policy_near_uniform_and_sampling_reproducible():
+    cfg = ActorConfig()
+    theta = init_actor(cfg, 1, torch.Generator().manual_seed(1))
+    probs = actor_forward(cfg, theta, torch.randn(1, 512), torch.randn(1, 16)).probs
+    assert torch.allclose(probs.sum(-1), torch.ones(1, 2))
+    assert entropy(probs).min() > 2.2  # ln 11 = 2.40
+    a1 = sample_actions(probs, torch.Generator().manual_seed(5))
+    a2 = sample_actions(probs, torch.Generator().manual_seed(5))
+    assert torch.equal(a1, a2) and a1.shape == (1, 2) and int(a1.max()) <= 10
+
+
+def test_sampling_follows_probabilities():
+    probs = torch.tensor([[[0.0] * 10 + [1.0], [0.5] + [0.0] * 9 + [0.5]]]).expand(4000, 2, 11)
+    a = sample_actions(probs, torch.Generator().manual_seed(0))
+    assert (a[:, 0] == 10).all()
+    frac = (a[:, 1] == 0).float().mean()
+    assert 0.45 < frac < 0.55 and ((a[:, 1] == 0) | (a[:, 1] == 10)).all()
+
+
+def test_nac_learns_bandit_optimum():
+    """Irrelevant random features; reward -(|a_pan - 8|^2 + |a_tilt - 2|^2)/25. Optimum: pan 8, tilt 2."""
+    cfg = NacConfig(actor=ActorConfig(n_visual=3, n_proprio=2, n_hidden_visual=8, n_hidden_proprio=4), actor_step=0.03)
+    gen = torch.Generator().manual_seed(0)
+    st = init_nac(cfg, 2, gen)  # two independent trials learn side by side
+    best = torch.tensor([8, 2])
+
+    def observe():
+        return torch.rand(2, 3, generator=gen), torch.rand(2, 2, generator=gen)
+
+    phi_v, phi_p = observe()
+    fwd = actor_forward(cfg.actor, st.theta, phi_v, phi_p)
+    a = sample_actions(fwd.probs, gen)
+    psi = log_prob_gradient(cfg.actor, st.theta, fwd, a)
+    f_prev = torch.cat([phi_v, phi_p], -1)
+    rewards = []
+    for _ in range(3000):
+        r = -((a - best) ** 2).sum(-1).float() / 25
+        rewards.append(r)
+        phi_v, phi_p = observe()
+        f = torch.cat([phi_v, phi_p], -1)
+        st, _ = nac_update(cfg, st, f_prev, psi, r, f, torch.ones(2, dtype=torch.bool))
+        fwd = actor_forward(cfg.actor, st.theta, phi_v, phi_p)
+        a = sample_actions(fwd.probs, gen)
+        psi = log_prob_gradient(cfg.actor, st.theta, fwd, a)
+        f_prev = f
+    assert torch.equal(fwd.probs.argmax(-1), best.expand(2, 2))
+    early, late = torch.stack(rewards[:200]).mean(), torch.stack(rewards[-200:]).mean()
+    assert early < -1.0 and late > -0.2, (early, late)
+    assert torch.isfinite(critic_value(st, f)).all()
+
+
+def test_update_skipped_when_not_allowed():
+    cfg = NacConfig(actor=SMALL)
+    st = init_nac(cfg, 2, torch.Generator().manual_seed(0))
+    f = torch.randn(2, 10)
+    psi = torch.randn_like(st.theta)
+    new, _ = nac_update(cfg, st, f, psi, torch.tensor([-1.0, -1.0]), f, torch.tensor([False, True]))
+    assert torch.equal(new.theta[0], st.theta[0]) and not torch.equal(new.theta[1], st.theta[1])
+    assert int(new.n_updates[0]) == 0 and int(new.n_updates[1]) == 1
