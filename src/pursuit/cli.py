@@ -1,0 +1,111 @@
+"""The ``pursuit`` command line: a thin shell over the library (world -> ... -> reports)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from pursuit.config import ConfigError
+
+log = logging.getLogger("pursuit")
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="TOML (or YAML) config file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one setting, e.g. --set world.plane.distance_m=0.5 (repeatable)")
+
+
+def cmd_config(args) -> int:
+    """Print every setting with its default, range and meaning, or the resolved config as TOML."""
+    from pursuit.config import describe, to_dict
+    from pursuit.settings import RunConfig, resolve_config
+
+    if args.list:
+        print("\n".join(describe(RunConfig)))
+    else:
+        import tomli_w
+
+        print(tomli_w.dumps(to_dict(resolve_config(args.config, args.overrides))))
+    return 0
+
+
+def cmd_render(args) -> int:
+    from pursuit.reports.views import render_views
+
+    report = {}
+    backends = ["pybullet", "mujoco"] if args.backend == "both" else [args.backend]
+    for backend in backends:
+        report[backend] = render_views(args.out, backend, n_babble=args.poses, seed=args.seed)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for backend, poses in report.items():
+            for pose, row in poses.items():
+                print(f"{row['backend']:>9} {pose:>8}: hand covers {row['fine_55']:.0%} of 55x55, "
+                      f"{row['window_110']:.0%} of 110x110")
+        print(f"images written to {args.out}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from pursuit.bench import run_bench
+
+    backends = ["pybullet", "mujoco"] if args.backend == "all" else [args.backend]
+    report = run_bench(backends, args.steps)
+    print(json.dumps(report, indent=2) if args.json else _format_bench(report))
+    return 0
+
+
+def _format_bench(report: dict) -> str:
+    m = report["machine"]
+    lines = [f"matmul float32: {m['matmul_square_gflops']:.1f} GFLOP/s square, "
+             f"{m['matmul_encoder_shape_gflops']:.1f} GFLOP/s at the encoder's shape ({m['torch_threads']} threads)"]
+    for backend, row in report["world"].items():
+        if "error" in row:
+            lines.append(f"{backend}: unavailable ({row['error']})")
+        else:
+            lines.append(f"{backend}: {row['env_step_ms']:.2f} ms per env step, {row['render_window_ms']:.2f} ms per render")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pursuit", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("config", help="show the settings")
+    _add_config_args(p)
+    p.add_argument("--list", action="store_true", help="every key with default, range and meaning")
+    p.set_defaults(func=cmd_config)
+
+    p = sub.add_parser("render", help="write images of the scene and report hand coverage")
+    p.add_argument("--out", required=True, help="output folder for the PNGs")
+    p.add_argument("--backend", choices=["auto", "pybullet", "mujoco", "both"], default="both")
+    p.add_argument("--poses", type=int, default=3, help="babbling poses besides home")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print hand coverage per pose and backend as JSON")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("bench", help="timings per component and this machine's matmul throughput")
+    p.add_argument("--backend", choices=["auto", "pybullet", "mujoco", "all"], default="all")
+    p.add_argument("--steps", type=int, default=200, help="timed steps per measurement (median reported)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except ConfigError as err:
+        print(f"pursuit: configuration error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""Learn layer, checkpoints: atomic writes of plain tensors and containers, loadable with
+``torch.load(weights_only=True)``, and clear errors for truncated, foreign or incompatible files."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "pursuit-checkpoint"
+FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used; the message names the file and what is wrong."""
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any], kind: str, architecture: str) -> None:
+    """Write ``payload`` atomically (temporary file in the same folder, then rename): a crash never leaves a
+    half-written checkpoint under the final name."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"format": FORMAT, "version": FORMAT_VERSION, "kind": kind, "architecture": architecture, **payload}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(data, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: str | Path, kind: str, architecture: str | None = None) -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_checkpoint` and check that it is what the caller expects.
+
+    Raises:
+        CheckpointError: missing, truncated or corrupt file; not a pursuit checkpoint; another format version;
+            another kind (resume vs evaluation); another architecture.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - torch raises many types for damaged files
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(err).__name__}: {err})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a pursuit checkpoint")
+    if data.get("version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path} has checkpoint format version {data.get('version')}; "
+                              f"this pursuit reads version {FORMAT_VERSION}")
+    if data.get("kind") != kind:
+        raise CheckpointError(f"{path} is a {data.get('kind')!r} checkpoint, expected {kind!r}")
+    if architecture is not None and data.get("architecture") != architecture:
+        raise CheckpointError(f"{path} was trained with architecture {data.get('architecture')!r}, "
+                              f"but {architecture!r} was asked for")
+    return data
