@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pursuit.config import Validated, apply_overrides, load_toml, param
+from pursuit.learn.loop import LearnerConfig, TrainConfig
 from pursuit.world.scene import WorldConfig
 
 
@@ -16,6 +17,8 @@ class RunConfig(Validated):
     """Everything that defines a run."""
 
     world: WorldConfig = field(default_factory=WorldConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
     seed: int = param(0, low=0, high=2**31 - 1, doc="root seed of every named random stream")
 
 

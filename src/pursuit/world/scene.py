@@ -25,7 +25,8 @@ from pursuit.senses.fovea import coarse_window, fine_window
 from pursuit.senses.proprio import EncoderReadings, proprioception, push_readings, start_readings
 from pursuit.world.eye import EyeConfig, EyeState, reset_eye, step_eye
 from pursuit.world.kinematics import Kinematics
-from pursuit.world.render.base import RenderConfig, make_renderer
+from pursuit.world.render import make_renderer
+from pursuit.world.render.base import RenderConfig
 from pursuit.world.robot import RobotConfig, build_robot_model
 from pursuit.world.schedule import ArmRestConfig, ScheduleConfig, is_reset, is_session_start, session_type
 from pursuit.world.textures import TextureBank, TextureConfig, prefilter_for_view
@@ -135,10 +136,17 @@ class World:
         cfg = self.cfg.plane
         low, high = cfg.distance_range_m
         self.distance = cfg.distance_m or float(self.rngs["world.plane"].uniform(low, high))
-        self.texture_index = self.textures.sample(self.rngs["world.texture"])
-        texture = self.textures.get(self.texture_index)
-        filtered, _ = prefilter_for_view(texture, float(cfg.size_m[0]), self.distance, self.cfg.render.focal_px)
-        self.renderer.set_texture(filtered)
+        self._show_texture(self.textures.sample(self.rngs["world.texture"]), self.distance)
+
+    def _show_texture(self, index: int, distance_m: float) -> None:
+        """Put texture ``index`` on the plane, low-passed for nearest-neighbour sampling at ``distance_m``."""
+        key = (index, round(distance_m, 9))
+        if key == getattr(self, "_shown_texture", None):
+            return
+        texture = self.textures.get(index)
+        size = float(self.cfg.plane.size_m[0])
+        self.renderer.set_texture(prefilter_for_view(texture, size, distance_m, self.cfg.render.focal_px)[0])
+        self.texture_index, self._shown_texture = index, key
 
     # ------------------------------------------------------------------------------------------ kinematics
     def target_point(self) -> np.ndarray:
@@ -232,11 +240,7 @@ class World:
         self.iteration = 0
         self.session = 2
         self.distance = distance_m
-        if texture_index != self.texture_index:
-            self.texture_index = texture_index
-            texture = self.textures.get(texture_index)
-            size = float(self.cfg.plane.size_m[0])
-            self.renderer.set_texture(prefilter_for_view(texture, size, distance_m, self.cfg.render.focal_px)[0])
+        self._show_texture(texture_index, distance_m)
         self.plane_center, normal, size_m = self._plane_pose(FORWARD, distance_m)
         self.renderer.set_plane(self.plane_center, normal, size_m)
         self.arm_deg = self.scripted_arm[0]
@@ -284,13 +288,23 @@ class World:
         self.session, self.reset_now, self.scripted_arm = st["session"], st["reset_now"], None
         self.readings = EncoderReadings(np.asarray(st["readings"]["arm"]), np.asarray(st["readings"]["eye"]))
         self.prev_target = np.asarray(st["prev_target"], float)
-        if st["texture_index"] != self.texture_index:
-            self.texture_index = st["texture_index"]
-            texture = self.textures.get(self.texture_index)
-            size = float(self.cfg.plane.size_m[0])
-            self.renderer.set_texture(prefilter_for_view(texture, size, self.distance, self.cfg.render.focal_px)[0])
+        self._show_texture(st["texture_index"], self.distance)  # always: the filter depends on the distance too
         self.plane_center = np.asarray(st["plane_center"], float)
         self.renderer.set_plane(self.plane_center, -FORWARD, self.cfg.plane.size_m)
 
     def close(self) -> None:
         self.renderer.close()
+
+
+def babbling_target_velocity_sd(cfg: WorldConfig, n_samples: int = 20_000, seed: int = 0) -> np.ndarray:
+    """SD (2,) [pan, tilt] in deg/sample of the target eye velocity during babbling (kinematics only).
+
+    The babbling speed (``babble.qd_max_deg_s``) is calibrated with this against the paper's eye-velocity SDs
+    of 0.7337 (pan) and 0.6387 (tilt) deg/sample.
+    """
+    from pursuit.world.trajectory import babble_trajectory
+
+    kin = Kinematics(build_robot_model(cfg.robot))
+    arm = babble_trajectory(cfg.babble, numpy_stream(seed, "calibration.babble"), n_samples)
+    angles = kin.gaze_angles_to_point(kin.palm_center(arm))
+    return np.diff(angles, axis=0).std(axis=0)

@@ -1,0 +1,198 @@
+"""World layer, kinematics: batched NumPy forward kinematics of the built iCub URDF (hand and eye camera poses),
+pinhole projection and the eye angles that fixate a world point.
+
+Frames: the world is the iCub root frame (x backward, y right, z up). The camera frame is the ``r_eye`` link:
+z is the optical axis, x is image right, y is image down. Angles in the public API are degrees; eye angles are
+ordered [pan, tilt], with +pan looking to the robot's right (image right) and +tilt looking up.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pursuit.world.robot import ARM_JOINTS, EYE_JOINTS, EYE_LINK, HAND_LINK, WRIST_JOINTS, RobotModel
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One URDF joint: fixed transform to the parent, then a rotation about ``axis`` (revolute) or none."""
+
+    name: str
+    parent: str
+    child: str
+    origin: np.ndarray  # (4,4) parent -> joint frame
+    axis: np.ndarray  # (3,) unit axis in the joint frame
+    revolute: bool
+
+
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """URDF roll-pitch-yaw (rad, (...,3)) to rotation matrices (...,3,3): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = np.moveaxis(np.asarray(rpy, np.float64), -1, 0)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    rows = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    return np.stack([np.stack(row, -1) for row in rows], -2)
+
+
+def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations (B,4,4) about the unit ``axis`` (3,) by ``angle`` (B,) rad (Rodrigues)."""
+    angle = np.asarray(angle, np.float64)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    out = np.tile(np.eye(4), (len(angle), 1, 1))
+    out[:, :3, :3] = np.eye(3) + s * k + (1 - c) * (k @ k)
+    return out
+
+
+def _floats(text: str | None, default: str) -> np.ndarray:
+    return np.array([float(x) for x in (text or default).split()], np.float64)
+
+
+def parse_joints(urdf_path: str | Path) -> dict[str, Joint]:
+    """All joints of a URDF, keyed by child link name."""
+    joints = {}
+    for j in ET.parse(urdf_path).getroot().findall("joint"):
+        origin = j.find("origin")
+        tf = np.eye(4)
+        tf[:3, :3] = rpy_matrix(_floats(None if origin is None else origin.get("rpy"), "0 0 0"))
+        tf[:3, 3] = _floats(None if origin is None else origin.get("xyz"), "0 0 0")
+        axis_el = j.find("axis")
+        axis = _floats(None if axis_el is None else axis_el.get("xyz"), "1 0 0")
+        child = j.find("child").get("link")
+        joints[child] = Joint(j.get("name"), j.find("parent").get("link"), child, tf,
+                              axis / np.linalg.norm(axis), j.get("type") in ("revolute", "continuous"))
+    return joints
+
+
+class Kinematics:
+    """Forward kinematics of the right hand and right eye; all other joints (torso, neck) are held at 0.
+
+    Args:
+        model: the built robot model (its URDF is parsed once here).
+    """
+
+    def __init__(self, model: RobotModel):
+        self.model = model
+        joints = parse_joints(model.urdf_path)
+        self._hand_chain = self._chain(joints, HAND_LINK)
+        self._eye_chain = self._chain(joints, EYE_LINK)
+        self._wrist_rad = dict(zip(WRIST_JOINTS, np.radians(model.cfg.wrist_deg)))
+        self.palm_point = np.asarray(model.cfg.palm_point_m, np.float64)
+
+    @staticmethod
+    def _chain(joints: dict[str, Joint], link: str) -> list[Joint]:
+        chain = []
+        while link in joints:
+            chain.append(joints[link])
+            link = joints[link].parent
+        return chain[::-1]
+
+    @staticmethod
+    def _fk(chain: list[Joint], q: dict[str, np.ndarray], batch: int) -> np.ndarray:
+        """Pose (B,4,4) of the chain's last link; ``q`` maps joint names to (B,) rad (missing joints are 0)."""
+        tf = np.tile(np.eye(4), (batch, 1, 1))
+        for j in chain:
+            tf = tf @ j.origin
+            if j.revolute and j.name in q:
+                tf = tf @ axis_angle_matrix(j.axis, np.broadcast_to(q[j.name], (batch,)))
+        return tf
+
+    def hand_pose(self, arm_deg: np.ndarray) -> np.ndarray:
+        """World pose of ``r_hand``.
+
+        Args:
+            arm_deg: (B,4) shoulder pitch, roll, yaw, elbow in deg; the wrist is the config's fixed wrist.
+
+        Returns:
+            (B,4,4) float64 homogeneous transforms r_hand -> world (m).
+        """
+        arm = np.radians(np.atleast_2d(np.asarray(arm_deg, np.float64)))
+        q = {name: arm[:, i] for i, name in enumerate(ARM_JOINTS)}
+        q.update({k: np.full(len(arm), v) for k, v in self._wrist_rad.items()})
+        return self._fk(self._hand_chain, q, len(arm))
+
+    def palm_center(self, arm_deg: np.ndarray) -> np.ndarray:
+        """World position (B,3) in m of the configured palm point (``RobotConfig.palm_point_m`` in r_hand)."""
+        tf = self.hand_pose(arm_deg)
+        return tf[:, :3, :3] @ self.palm_point + tf[:, :3, 3]
+
+    def eye_pose(self, eye_deg: np.ndarray) -> np.ndarray:
+        """Camera-to-world pose of the right eye.
+
+        Args:
+            eye_deg: (B,2) [pan, tilt] in deg (+pan = image right, +tilt = up).
+
+        Returns:
+            (B,4,4) float64; columns 0, 1, 2 of the rotation are image right, image down and the optical axis.
+        """
+        eye = np.radians(np.atleast_2d(np.asarray(eye_deg, np.float64)))
+        # The URDF's joint values already follow our signs: +r_eye_pan_joint looks right, +eyes_tilt looks up.
+        q = {EYE_JOINTS[0]: eye[:, 0], EYE_JOINTS[1]: eye[:, 1]}
+        return self._fk(self._eye_chain, q, len(eye))
+
+    def gaze_angles_to_point(self, point_world: np.ndarray, iterations: int = 8) -> np.ndarray:
+        """Eye angles [pan, tilt] (B,2) in deg that put ``point_world`` (B,3, m) on the optical axis.
+
+        Gauss-Newton on the normalised image coordinates, started from the small-angle solution at (0, 0);
+        it converges to machine precision in a few iterations because the eye turns about its own centre.
+        """
+        point = np.atleast_2d(np.asarray(point_world, np.float64))
+        ang = np.zeros((len(point), 2))
+        for _ in range(iterations):
+            res = self._gaze_residual(ang, point)  # (B,2)
+            step = 1e-4
+            jac = np.stack([(self._gaze_residual(ang + step * e, point) - res) / step for e in np.eye(2)], -1)
+            ang = ang - np.linalg.solve(jac, res[..., None])[..., 0]
+        return ang
+
+    def _gaze_residual(self, ang: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """Normalised image coordinates (x/z, y/z) (B,2) of ``point`` for eye angles ``ang`` (deg)."""
+        cam = world_to_camera(self.eye_pose(ang), point)
+        return cam[:, :2] / cam[:, 2:3]
+
+
+def world_to_camera(eye_pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (B,3) or (B,N,3) in world coordinates to the camera frame, same shape (m)."""
+    rot, pos = eye_pose[:, :3, :3], eye_pose[:, :3, 3]
+    pts = np.asarray(points, np.float64)
+    if pts.ndim == 2:
+        return np.einsum("bji,bj->bi", rot, pts - pos)
+    return np.einsum("bji,bnj->bni", rot, pts - pos[:, None])
+
+
+def project(eye_pose: np.ndarray, points: np.ndarray, focal_px: float, width: int, height: int) -> np.ndarray:
+    """Pinhole projection of world points to pixel coordinates.
+
+    Args:
+        eye_pose: (B,4,4) camera-to-world poses.
+        points: (B,3) or (B,N,3) world points in m.
+        focal_px: focal length in pixels.
+        width, height: image size in pixels.
+
+    Returns:
+        (B,2) or (B,N,2) float64 (u, v): u grows to the right, v downwards; pixel (i, j) has its centre at
+        u = j, v = i, so the image centre is ((width-1)/2, (height-1)/2). Points behind the eye give NaN.
+    """
+    cam = world_to_camera(eye_pose, points)
+    z = np.where(cam[..., 2] > 1e-6, cam[..., 2], np.nan)  # at or behind the eye: no projection
+    u = (width - 1) / 2 + focal_px * cam[..., 0] / z
+    v = (height - 1) / 2 + focal_px * cam[..., 1] / z
+    return np.stack([u, v], -1)
+
+
+__all__ = [
+    "Joint",
+    "Kinematics",
+    "axis_angle_matrix",
+    "parse_joints",
+    "project",
+    "rpy_matrix",
+    "world_to_camera",
+]

@@ -1,0 +1,222 @@
+"""World layer, rendering: the MuJoCo backend (MjSpec from the same trimmed URDF, offscreen OpenGL via EGL or OSMesa).
+
+Only public MuJoCo APIs are used: ``GLContext``, ``MjrContext``, ``mjv_updateScene``, ``mjr_render``,
+``mjr_readPixels`` and ``mjr_uploadTexture``. The eye image comes from a camera on ``r_eye`` (``quat=[0,1,0,0]``:
+MuJoCo cameras look along -z with +y up, ours along +z with +y down); ``mj_kinematics`` poses the bodies.
+``MUJOCO_GL`` must be set before ``mujoco`` is imported; :func:`pursuit.world.render.mujoco_gl_backend` does it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pursuit.world.render.base import RenderConfig, SceneRenderer, plane_rotation
+from pursuit.world.robot import ARM_JOINTS, EYE_JOINTS, EYE_LINK, WRIST_JOINTS, RobotModel
+
+_MAX_PX = (1024, 1024)  # offscreen framebuffer; every image we render must fit inside it
+
+
+def _mujoco():
+    """Import mujoco after choosing a GL platform (raises MujocoUnavailable with install hints)."""
+    from pursuit.world.render import require_mujoco_gl
+
+    require_mujoco_gl()
+    import mujoco
+
+    return mujoco
+
+
+def _quat_wxyz(rot: np.ndarray) -> np.ndarray:
+    mujoco = _mujoco()
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, np.float64).reshape(9))
+    return q
+
+
+def _spec_from_urdf(robot: RobotModel):
+    """MjSpec of the trimmed URDF with visuals kept and fixed links unfused (SIMULATOR.md §4.10)."""
+    mujoco = _mujoco()
+    xml = robot.urdf_path.read_text()
+    block = (f'<mujoco><compiler discardvisual="false" fusestatic="false" strippath="true" '
+             f'meshdir="{robot.mesh_dir}"/></mujoco>')
+    head, sep, tail = xml.partition(">")  # after the opening <robot ...> tag
+    return mujoco.MjSpec.from_string(head + sep + block + tail)
+
+
+class MujocoRenderer(SceneRenderer):
+    """MuJoCo eye renderer; see :class:`pursuit.world.render.base.Renderer` for the methods.
+
+    Args:
+        cfg: camera and lighting.
+        robot: the built robot model.
+    """
+
+    def __init__(self, cfg: RenderConfig, robot: RobotModel):
+        super().__init__(cfg, robot)
+        mujoco = self.mj = _mujoco()
+        self.gl = mujoco.GLContext(*_MAX_PX)
+        self.gl.make_current()
+        self._plane = [np.asarray(x, np.float64) for x in self.DEFAULT_PLANE]
+        self._tex = np.full((8, 8), 128, np.uint8)
+        self.ctx = None
+        self._compile()
+
+    def _compile(self) -> None:
+        """(Re)build model, data, scene and GL context: at start, and when the plane size or texture shape changes."""
+        mj = self.mj
+        spec = _spec_from_urdf(self.robot)
+        spec.visual.global_.offwidth, spec.visual.global_.offheight = _MAX_PX
+        spec.visual.headlight.active = 0
+        spec.body(EYE_LINK).add_camera(name="reye", quat=[0, 1, 0, 0], fovy=60.0)
+        self._add_light(spec)
+        self._add_plane(spec)
+        self.model = spec.compile()
+        self.data = mj.MjData(self.model)
+        m = self.model
+        m.vis.map.znear, m.vis.map.zfar = self.cfg.near_m / m.stat.extent, self.cfg.far_m / m.stat.extent
+        self.cam_id = mj.mj_name2id(m, mj.mjtObj.mjOBJ_CAMERA, "reye")
+        self.tex_id = mj.mj_name2id(m, mj.mjtObj.mjOBJ_TEXTURE, "plane_tex")
+        self.plane_geom = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "plane_geom")
+        self._qadr = {n: m.jnt_qposadr[mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, n)]
+                      for n in ARM_JOINTS + WRIST_JOINTS + EYE_JOINTS}
+        self.scene = mj.MjvScene(m, maxgeom=256)
+        for flag in (mj.mjtRndFlag.mjRND_SHADOW, mj.mjtRndFlag.mjRND_REFLECTION, mj.mjtRndFlag.mjRND_SKYBOX):
+            self.scene.flags[flag] = 0
+        self.opt, self.pert, self.cam = mj.MjvOption(), mj.MjvPerturb(), mj.MjvCamera()
+        self.gl.make_current()
+        if self.ctx is not None:
+            self.ctx.free()
+        self.ctx = mj.MjrContext(m, mj.mjtFontScale.mjFONTSCALE_100)
+        mj.mjr_setBuffer(mj.mjtFramebuffer.mjFB_OFFSCREEN, self.ctx)
+        for name, value in zip(WRIST_JOINTS, self.robot.cfg.wrist_deg):
+            self.data.qpos[self._qadr[name]] = np.radians(value)
+        self._apply_arm()
+        self._apply_eye()
+        self._move_plane()
+
+    def _add_light(self, spec) -> None:
+        c, mj = self.cfg, self.mj
+        direction = -np.asarray(c.light_direction, np.float64)  # MuJoCo: direction the light travels
+        spec.worldbody.add_light(type=mj.mjtLightType.mjLIGHT_DIRECTIONAL, dir=direction / np.linalg.norm(direction),
+                                 ambient=[c.ambient] * 3, diffuse=[c.diffuse] * 3, specular=[c.specular] * 3,
+                                 castshadow=False, pos=[0, 0, 2])
+
+    def _add_plane(self, spec) -> None:
+        """A mocap body with a textured quad: x = normal, y = right, z = up, like the pybullet quad."""
+        mj = self.mj
+        hw, hh = self._plane[2][0] / 2, self._plane[2][1] / 2
+        h, w = self._tex.shape
+        tex = spec.add_texture(name="plane_tex", type=mj.mjtTexture.mjTEXTURE_2D, width=w, height=h, nchannel=3)
+        tex.data = np.repeat(self._tex[::-1, :, None], 3, 2).tobytes()  # OpenGL rows start at the bottom
+        mat = spec.add_material(name="plane_mat", rgba=[1, 1, 1, 1], specular=0.0, shininess=0.0, reflectance=0.0)
+        mat.textures[mj.mjtTextureRole.mjTEXROLE_RGB] = "plane_tex"
+        mesh = spec.add_mesh(name="plane_quad", inertia=mj.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+        mesh.uservert = [0, -hw, -hh, 0, hw, -hh, 0, hw, hh, 0, -hw, hh]
+        mesh.userface = [0, 1, 2, 0, 2, 3]
+        mesh.usertexcoord = [0, 0, 1, 0, 1, 1, 0, 1]
+        # Explicit inertia: a flat quad's own inertia is degenerate and the body never moves dynamically anyway.
+        body = spec.worldbody.add_body(name="plane", mocap=True, explicitinertial=True, mass=1.0, inertia=[1, 1, 1])
+        body.add_geom(name="plane_geom", type=mj.mjtGeom.mjGEOM_MESH, meshname="plane_quad", material="plane_mat",
+                      contype=0, conaffinity=0)
+
+    def _apply_arm(self) -> None:
+        for name, value in zip(ARM_JOINTS, self.arm_deg):
+            self.data.qpos[self._qadr[name]] = np.radians(value)
+
+    def _apply_eye(self) -> None:
+        for name, value in zip(EYE_JOINTS, self.eye_deg):
+            self.data.qpos[self._qadr[name]] = np.radians(value)
+
+    def set_plane(self, center_world: np.ndarray, normal: np.ndarray, size_m: np.ndarray) -> None:
+        """See :meth:`Renderer.set_plane`. A new size recompiles the model (about a second, rare)."""
+        size = np.asarray(size_m, np.float64).reshape(2)
+        resize = not np.array_equal(size, self._plane[2])
+        self._plane = [np.asarray(center_world, np.float64).reshape(3), np.asarray(normal, np.float64).reshape(3), size]
+        if resize:
+            self._compile()
+        self._move_plane()
+
+    def _move_plane(self) -> None:
+        self.data.mocap_pos[0] = self._plane[0]
+        self.data.mocap_quat[0] = _quat_wxyz(plane_rotation(self._plane[1]))
+
+    def set_texture(self, image: np.ndarray) -> None:
+        """See :meth:`Renderer.set_texture`. Same shape: overwrite the texture and re-upload it; else recompile."""
+        tex = (np.clip(np.asarray(image, np.float32), 0, 1) * 255 + 0.5).astype(np.uint8)
+        if np.array_equal(tex, self._tex):
+            return
+        same_shape = tex.shape == self._tex.shape
+        self._tex = tex
+        if not same_shape:
+            self._compile()
+            return
+        m = self.model
+        adr, n = m.tex_adr[self.tex_id], tex.size * 3
+        m.tex_data[adr:adr + n] = np.repeat(tex[::-1, :, None], 3, 2).reshape(-1)
+        self.gl.make_current()
+        self.mj.mjr_uploadTexture(m, self.ctx, self.tex_id)
+
+    def _update_scene(self, cam_pose: np.ndarray, fovy: float) -> None:
+        """Kinematics and scene update; the eye uses the r_eye camera, any other pose overrides the GL camera."""
+        mj, m = self.mj, self.model
+        mj.mj_kinematics(m, self.data)
+        mj.mj_camlight(m, self.data)
+        m.cam_fovy[self.cam_id] = fovy
+        self.cam.type, self.cam.fixedcamid = mj.mjtCamera.mjCAMERA_FIXED, self.cam_id
+        mj.mjv_updateScene(m, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scene)
+        if cam_pose is not self.eye_pose:
+            half = self.cfg.near_m * np.tan(np.radians(fovy) / 2)
+            for glcam in self.scene.camera:
+                glcam.pos, glcam.forward, glcam.up = cam_pose[:3, 3], cam_pose[:3, 2], -cam_pose[:3, 1]
+                glcam.frustum_center, glcam.frustum_bottom, glcam.frustum_top = 0.0, -half, half
+                glcam.frustum_near, glcam.frustum_far = self.cfg.near_m, self.cfg.far_m
+
+    def _draw(self, width: int, height: int) -> np.ndarray:
+        mj = self.mj
+        self.gl.make_current()
+        viewport = mj.MjrRect(0, 0, width, height)
+        mj.mjr_render(viewport, self.scene, self.ctx)
+        rgb = np.empty((height, width, 3), np.uint8)
+        mj.mjr_readPixels(rgb, None, viewport, self.ctx)
+        return rgb[::-1]
+
+    def _render(self, cam_pose: np.ndarray, fovy: float, width: int, height: int) -> np.ndarray:
+        self._update_scene(cam_pose, fovy)
+        return self._draw(width, height).copy()
+
+    def _render_mask(self, cam_pose: np.ndarray, fovy: float, width: int, height: int) -> np.ndarray:
+        mj = self.mj
+        self._update_scene(cam_pose, fovy)
+        seg_flags = (mj.mjtRndFlag.mjRND_SEGMENT, mj.mjtRndFlag.mjRND_IDCOLOR)
+        for flag in seg_flags:
+            self.scene.flags[flag] = 1
+        try:
+            rgb = self._draw(width, height).astype(np.int64)
+        finally:
+            for flag in seg_flags:
+                self.scene.flags[flag] = 0
+        segid = rgb[..., 0] + (rgb[..., 1] << 8) + (rgb[..., 2] << 16) - 1  # -1 = background
+        geoms = self.scene.geoms
+        is_robot = np.array([geoms[i].objtype == mj.mjtObj.mjOBJ_GEOM and geoms[i].objid != self.plane_geom
+                             for i in range(self.scene.ngeom)] + [False])
+        return is_robot[np.where(segid >= 0, np.minimum(segid, self.scene.ngeom), self.scene.ngeom)]
+
+    def camera_pose(self) -> np.ndarray:
+        """MuJoCo's own world pose (4,4) of the eye camera in our convention (for cross-checking)."""
+        self.mj.mj_kinematics(self.model, self.data)
+        self.mj.mj_camlight(self.model, self.data)  # camera poses are computed here, not in mj_kinematics
+        pose = np.eye(4)
+        rot = self.data.cam_xmat[self.cam_id].reshape(3, 3)
+        pose[:3, :3] = rot * np.array([1.0, -1.0, -1.0])  # MuJoCo camera: -z forward, +y up
+        pose[:3, 3] = self.data.cam_xpos[self.cam_id]
+        return pose
+
+    def close(self) -> None:
+        if self.ctx is not None:
+            self.gl.make_current()
+            self.ctx.free()
+            self.ctx = None
+            self.gl.free()
+
+
+__all__ = ["MujocoRenderer"]

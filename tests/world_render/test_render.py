@@ -1,0 +1,128 @@
+"""Both eye renderers: hand in view at home, same scene in both backends, texture orientation, output contracts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pursuit.world.render import GL_HELP, MujocoUnavailable, RenderConfig, make_renderer
+from pursuit.world.render.base import plane_rotation
+
+OUT_OF_VIEW_ARM = (10.0, 10.0, 0.0, 15.0)  # arm down by the side
+
+
+def _coverage(mask):
+    c = (mask.shape[0] - 55) // 2
+    return mask[c:c + 55, c:c + 55].mean(), mask.mean()
+
+
+def _check_home(renderer, arm, pose):
+    mask = pose(renderer, arm).hand_mask_window()
+    assert mask.shape == (110, 110) and mask.dtype == bool
+    fine, coarse = _coverage(mask)
+    assert fine >= 0.8 and coarse >= 0.6
+    rows, cols = np.nonzero(mask[27:82, 27:82])
+    assert abs(rows.mean() - 27) < 8 and abs(cols.mean() - 27) < 8  # centred in the fine window
+
+
+def test_home_hand_fills_the_window_pybullet(pb, robot, pose):
+    _check_home(pb, robot.cfg.home_arm_deg, pose)
+
+
+def test_home_hand_fills_the_window_mujoco(mj, robot, pose):
+    _check_home(mj, robot.cfg.home_arm_deg, pose)
+
+
+def _iou(a, b):
+    return (a & b).sum() / max(1, (a | b).sum())
+
+
+def test_backends_render_the_same_hand(pb, mj, robot, pose, babble_offsets):
+    home = np.array(robot.cfg.home_arm_deg)
+    for offset in np.vstack([np.zeros(4), babble_offsets]):
+        arm = home + offset
+        # Gaze just beside the palm point, so the window holds hand edges as well as hand (a full mask is trivial).
+        eye = pb.kin.gaze_angles_to_point(pb.kin.palm_center(arm[None]))[0] + np.array([6.0, -6.0])
+        a = pose(pb, arm, eye).hand_mask_window()
+        b = pose(mj, arm, eye).hand_mask_window()
+        assert 0.3 < a.mean() < 0.97, f"test pose should show hand edges, got coverage {a.mean():.2f}"
+        assert _iou(a, b) >= 0.9, f"IoU {_iou(a, b):.3f} at offset {offset}"
+
+
+def _texture_point(renderer, u, v):
+    """World point of texture coordinates (u right, v down, in [0,1]) on the default plane."""
+    center, normal, size = renderer.DEFAULT_PLANE
+    rot = plane_rotation(normal)
+    return center + rot[:, 1] * (u - 0.5) * size[0] + rot[:, 2] * (0.5 - v) * size[1]
+
+
+@pytest.mark.parametrize("backend", ["pb", "mj"])
+def test_texture_is_upright_and_not_mirrored(backend, request, robot, pose):
+    r = request.getfixturevalue(backend)
+    tex = np.zeros((64, 96), np.float32)
+    tex[:32, :48] = 1.0  # bright top-left quadrant as the robot sees it
+    r.set_texture(tex)
+    try:
+        for (u, v), bright in (((0.25, 0.25), True), ((0.75, 0.25), False), ((0.25, 0.75), False)):
+            eye = r.kin.gaze_angles_to_point(_texture_point(r, u, v)[None])[0]
+            pose(r, OUT_OF_VIEW_ARM, eye)
+            assert not r.hand_mask_window()[50:60, 50:60].any()
+            centre = r.render_window()[50:60, 50:60].mean()
+            assert (centre > 0.8) if bright else (centre < 0.1), (u, v, centre)
+    finally:
+        r.set_texture(np.full((64, 96), 0.5, np.float32))
+
+
+@pytest.mark.parametrize("backend", ["pb", "mj"])
+def test_window_is_the_centre_of_the_full_image(backend, request, robot, pose):
+    r = pose(request.getfixturevalue(backend), robot.cfg.home_arm_deg, (3.0, 2.0))
+    tex = np.random.default_rng(0).random((128, 192)).astype(np.float32)
+    r.set_texture(tex)
+    win, full = r.render_window(), r.render_full()
+    assert win.shape == (110, 110) and win.dtype == np.float32 and 0 <= win.min() and win.max() <= 1
+    assert full.shape == (240, 320, 3) and full.dtype == np.uint8
+    crop = full[65:175, 105:215].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32) / 255
+    assert np.mean(np.abs(crop - win) > 4 / 255) < 0.02
+    third = r.render_third_person()
+    assert third.ndim == 3 and third.shape[2] == 3 and third.dtype == np.uint8 and third.std() > 5
+
+
+def test_pybullet_texture_ids_are_cached(pb):
+    a, b = np.zeros((16, 16), np.float32), np.ones((16, 16), np.float32)
+    pb.set_texture(a)
+    first = pb._texture_id
+    pb.set_texture(b)
+    pb.set_texture(a)
+    assert pb._texture_id == first and len(pb._textures) >= 2
+
+
+@pytest.mark.parametrize("backend", ["pb", "mj"])
+def test_plane_moves_and_resizes(backend, request, pose):
+    r = pose(request.getfixturevalue(backend), OUT_OF_VIEW_ARM)
+    r.set_texture(np.full((8, 8), 1.0, np.float32))
+    center, normal, size = r.DEFAULT_PLANE
+    try:
+        assert r.render_window().mean() > 0.8
+        r.set_plane(center + np.array([0.0, 3.0, 0.0]), normal, size)  # moved out of view
+        assert r.render_window().mean() < 0.5 or r.render_window().std() < 1e-3
+        r.set_plane(center, normal, np.array([0.02, 0.02]))  # shrunk to a small square in the centre
+        img = r.render_window()
+        assert img[52:58, 52:58].mean() > 0.8 and img[:10, :10].mean() != pytest.approx(img[55, 55])
+    finally:
+        r.set_plane(center, normal, size)
+        r.set_texture(np.full((8, 8), 0.5, np.float32))
+
+
+def test_make_renderer_auto_falls_back_to_pybullet(monkeypatch, robot):
+    import pursuit.world.render as render
+
+    monkeypatch.setattr(render, "_gl_platform", None)
+    monkeypatch.setattr(render, "_probe", lambda platform: "libEGL.so.1: cannot open shared object file")
+    with pytest.raises(MujocoUnavailable, match="libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0"):
+        render.require_mujoco_gl()
+    assert "libosmesa6" in GL_HELP
+    r = make_renderer(RenderConfig(backend="auto"), robot)
+    try:
+        assert type(r).__name__ == "PybulletRenderer"
+    finally:
+        r.close()
