@@ -145,6 +145,16 @@ def _format_eval(out: dict) -> str:
     return "\n".join(lines)
 
 
+def cmd_pretrain(args) -> int:
+    from pursuit.encoder.stage1 import pretrain_main
+
+    meta = pretrain_main(args.out, plot=args.plot, seed=args.seed, n_updates=args.updates)
+    print(json.dumps(meta["report"], indent=2) if args.json else f"stage-1 bases written to {args.out}: "
+          + ", ".join(f"{scale}: " + ", ".join(f"{k} {v:.3g}" for k, v in rep.items() if isinstance(v, float))
+                      for scale, rep in meta["report"].items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pursuit", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -168,6 +178,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=200, help="timed steps per measurement (median reported)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("pretrain", help="pre-train the stage-1 GASSOM bases on natural images")
+    p.add_argument("--out", required=True, help="output file (.pt); with --plot also .png/.pdf of the bases")
+    p.add_argument("--plot", action="store_true", help="draw the bases as the paper's 16x16 arrays (Fig. 4A,B)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--updates", type=int, default=20_000, help="online updates per scale")
+    p.add_argument("--json", action="store_true", help="print the diversity report as JSON")
+    p.set_defaults(func=cmd_pretrain)
 
     p = sub.add_parser("train", help="train the model (or --resume a killed run)")
     p.add_argument("--out", help="new run folder")

@@ -180,9 +180,8 @@ def from_dict(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
         raise ConfigError(msg if msg.startswith(prefix) else prefix + msg) from None
 
 
-def replace_dotted(cfg: T, key: str, value: Any) -> T:
-    """Return ``cfg`` with the dotted ``key`` set to ``value`` (already parsed), validated."""
-    data = to_dict(cfg)
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    """Set the dotted ``key`` in the nested dict ``data``; unknown keys raise :class:`ConfigError`."""
     node = data
     parts = key.split(".")
     for i, part in enumerate(parts[:-1]):
@@ -192,6 +191,12 @@ def replace_dotted(cfg: T, key: str, value: Any) -> T:
     if parts[-1] not in node:
         raise ConfigError(f"unknown setting {key}; allowed keys here: {', '.join(sorted(node))}")
     node[parts[-1]] = value
+
+
+def replace_dotted(cfg: T, key: str, value: Any) -> T:
+    """Return ``cfg`` with the dotted ``key`` set to ``value`` (already parsed), validated."""
+    data = to_dict(cfg)
+    _set_dotted(data, key, value)
     return from_dict(type(cfg), data)
 
 
@@ -204,13 +209,15 @@ def parse_value(text: str) -> Any:
 
 
 def apply_overrides(cfg: T, overrides: list[str]) -> T:
-    """Apply ``key=value`` strings (``--set world.plane.distance_min_m=0.5``) in order."""
+    """Apply ``key=value`` strings (``--set world.plane.distance_m=0.5``), then validate once, so that settings
+    which must change together (e.g. two lengths that must divide) can be given together."""
+    data = to_dict(cfg)
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key=value")
         key, text = item.split("=", 1)
-        cfg = replace_dotted(cfg, key.strip(), parse_value(text.strip()))
-    return cfg
+        _set_dotted(data, key.strip(), parse_value(text.strip()))
+    return from_dict(type(cfg), data)
 
 
 def load_toml(cls: type[T], path: str | Path) -> T:

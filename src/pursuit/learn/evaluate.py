@@ -1,0 +1,129 @@
+"""Learn layer, evaluation (paper, "Learning the Eye Motor Controller"; ALGORITHMS.md §9.1): tracking RMSE on
+fixed test trajectories, with no learning, in three conditions:
+
+* ``vision_proprio``: normal inputs;
+* ``vision``: the arm's proprioception is replaced by the parked pose of session type 1 with zero velocity and
+  acceleration (in φ_p and in the predictor input); the eye's own proprioception stays real;
+* ``proprio``: φ_v is replaced by its expected value over time, which the frozen running z-score maps to 0.
+
+Each test trajectory starts with the eye at zero velocity and its gaze through the palm centre. RMSE is between
+the target eye velocity (the change of the direction to the palm centre) and the actual eye velocity, over
+both axes. References measured the same way: an eye that never moves, and the untrained model (iteration 0).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pursuit.config import Validated, param
+from pursuit.learn.checkpoint import load_checkpoint
+from pursuit.learn.loop import LearnerConfig, LearnerState, learner_step, observation_tensors
+from pursuit.rng import numpy_stream, torch_stream
+from pursuit.world.scene import World
+from pursuit.world.trajectory import babble_trajectory
+
+CONDITIONS = ("vision_proprio", "vision", "proprio")
+N_ARM_READINGS = 12  # arm position, velocity, acceleration lead the 16 proprioceptive numbers
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalConfig(Validated):
+    """The test protocol (paper: 10 trajectories of 1,000 iterations)."""
+
+    n_trajectories: int = param(10, low=1, doc="test trajectories")
+    length_it: int = param(1000, low=2, doc="iterations per trajectory")
+    test_seed: int = param(2018, low=0, doc="seed of the test trajectories, textures and action sampling")
+
+
+@dataclass(frozen=True)
+class TestCase:
+    """One fixed test trajectory: arm (T, 4) deg, texture index and plane distance (m)."""
+
+    arm_deg: np.ndarray
+    texture_index: int
+    distance_m: float
+
+
+def test_cases(cfg: EvalConfig, world: World) -> list[TestCase]:
+    """The fixed test set, generated like the training trajectories from ``cfg.test_seed``."""
+    rng = numpy_stream(cfg.test_seed, "eval.cases")
+    low, high = world.cfg.plane.distance_range_m
+    cases = []
+    for _ in range(cfg.n_trajectories):
+        arm = babble_trajectory(world.cfg.babble, rng, cfg.length_it)
+        cases.append(TestCase(arm, world.textures.sample(rng), float(rng.uniform(low, high))))
+    return cases
+
+
+def frozen_learner_config(cfg: LearnerConfig) -> LearnerConfig:
+    """The same learner with every online update switched off (test time)."""
+    enc = cfg.encoder
+    enc = replace(enc, predictor=replace(enc.predictor, learn=False), stage2=replace(enc.stage2, learn=False),
+                  sparse=replace(enc.sparse, learn=False))
+    return replace(cfg, encoder=enc)
+
+
+def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: TestCase, condition: str,
+             greedy: bool, policy_seed: int, still_eye: bool = False) -> dict:
+    """Track one test trajectory; returns the RMSE and the traces (deg/sample, m)."""
+    rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
+    learner = replace(learner, policy_gen=torch_stream(policy_seed, "eval.policy"))
+    step = world.start_test(case.arm_deg, case.texture_index, case.distance_m)
+    target, eye, gaze = [], [], []
+    for _ in range(len(case.arm_deg) - 1):
+        windows, proprio, reset = observation_tensors([step])
+        if condition == "vision":
+            proprio[:, :4] = torch.from_numpy(rest)
+            proprio[:, 4:N_ARM_READINGS] = 0.0
+        decision, learner = learner_step(cfg, learner, windows, proprio, reset, learn=False, act=not still_eye,
+                                         greedy=greedy, visual_off=condition == "proprio")
+        step = world.step(decision.actions[0])
+        target.append(step.target_velocity_deg)
+        eye.append(step.eye_velocity_deg)
+        gaze.append(step.gaze_on_palm_m)
+    world.end_test()
+    target, eye = np.asarray(target), np.asarray(eye)
+    return {"rmse": float(np.sqrt(np.mean((target - eye) ** 2))), "target": target, "eye": eye,
+            "gaze_on_palm": np.asarray(gaze)}
+
+
+def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ecfg: EvalConfig,
+                     modes: tuple[str, ...] = ("sampled", "greedy"), progress=None) -> dict:
+    """RMSE per condition and action-selection mode, mean and per trajectory."""
+    frozen = frozen_learner_config(cfg)
+    cases = test_cases(ecfg, world)
+    out: dict = {}
+    for mode in modes:
+        for condition in CONDITIONS:
+            rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
+                     for i, c in enumerate(cases)]
+            out[f"{condition}/{mode}"] = _summary(rmses)
+            if progress:
+                progress(f"{condition}/{mode}", out[f"{condition}/{mode}"])
+    still = [run_case(world, frozen, learner, c, "vision_proprio", True, 0, still_eye=True)["rmse"] for c in cases]
+    out["still_eye"] = _summary(still)
+    return out
+
+
+def _summary(values: list[float]) -> dict:
+    arr = np.asarray(values)
+    sem = float(arr.std(ddof=1) / math.sqrt(len(arr))) if len(arr) > 1 else float("nan")
+    return {"mean": float(arr.mean()), "sem": sem, "per_trajectory": [float(v) for v in arr]}
+
+
+def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progress=None) -> dict:
+    """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`)."""
+    from pursuit.config import from_dict
+    from pursuit.learn.run import load_learner_state
+    from pursuit.settings import RunConfig
+
+    data = load_checkpoint(path, kind="evaluation")
+    cfg = from_dict(RunConfig, data["config"])
+    learner = load_learner_state(data["learner"])
+    return {"iteration": int(data["iteration"]), **evaluate_learner(world, cfg.learner, learner, ecfg,
+                                                                     progress=progress)}

@@ -1,0 +1,69 @@
+"""Evaluation: the three conditions remove what they claim, and a run evaluates end to end."""
+
+import json
+
+import numpy as np
+import torch
+
+import pursuit.learn.evaluate as ev
+from pursuit.cli import main
+from pursuit.learn.loop import init_learner, learner_step
+from pursuit.learn.run import train
+
+from test_train_evaluate import short_config
+
+
+def test_conditions_remove_what_they_claim(tmp_path, monkeypatch):
+    cfg = short_config("train.iterations=40")
+    seen = []
+    real = ev.learner_step
+
+    def spy(lcfg, st, windows, proprio, reset, **kw):
+        seen.append((proprio.clone(), kw))
+        return real(lcfg, st, windows, proprio, reset, **kw)
+
+    monkeypatch.setattr(ev, "learner_step", spy)
+    from pursuit.world.scene import World
+
+    world = World(cfg.world, seed=0)
+    try:
+        learner = init_learner(cfg.learner, 0)
+        case = ev.test_cases(ev.EvalConfig(n_trajectories=1, length_it=6), world)[0]
+        rest = np.asarray(cfg.world.arm_rest.pose_deg, np.float32)
+        for condition in ev.CONDITIONS:
+            seen.clear()
+            res = ev.run_case(world, ev.frozen_learner_config(cfg.learner), learner, case, condition, False, 0)
+            assert np.isfinite(res["rmse"]) and res["target"].shape == (5, 2)
+            for k, (proprio, kw) in enumerate(seen):
+                assert kw["learn"] is False
+                assert kw["visual_off"] == (condition == "proprio")
+                if condition == "vision":  # the arm reads as parked and still, the eye stays real
+                    assert torch.equal(proprio[0, :4], torch.from_numpy(rest)) and not proprio[0, 4:12].any()
+                else:
+                    assert np.allclose(proprio[0, :4].numpy(), case.arm_deg[k], atol=1e-4)
+    finally:
+        world.close()
+
+
+def test_visual_off_gives_constant_visual_input():
+    cfg = short_config()
+    st = init_learner(cfg.learner, 0)
+    proprio = torch.zeros(1, 16)
+    outs = []
+    for seed in (1, 2):
+        windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(seed))
+        d, _ = learner_step(cfg.learner, st, windows, proprio, torch.tensor([False]), learn=False, visual_off=True)
+        outs.append(d.probs)
+    assert torch.equal(outs[0], outs[1])  # different images, identical policy: vision is removed
+
+
+def test_evaluate_command(tmp_path, capsys):
+    run = tmp_path / "run"
+    train(run, short_config("train.iterations=40", "train.eval_every_it=20"), progress=False)
+    code = main(["evaluate", str(run), "--trajectories", "2", "--length", "12", "--json"])
+    assert code == 0
+    out = json.loads((run / "evaluation.json").read_text())
+    ck = out["checkpoints"]
+    assert set(ck) == {"0", "40"}
+    for key in ("vision_proprio/sampled", "vision/greedy", "proprio/sampled", "still_eye"):
+        assert len(ck["40"][key]["per_trajectory"]) == 2 and np.isfinite(ck["40"][key]["mean"])

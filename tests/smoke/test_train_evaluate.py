@@ -1,0 +1,79 @@
+"""End to end: a short real training run, its exact resumption, and evaluation."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from pursuit.config import apply_overrides
+from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train
+from pursuit.settings import RunConfig
+
+SHORT = [
+    "world.schedule.session_it=60", "world.schedule.reset_it=30",
+    "world.textures.source=\"dead_leaves\"", "world.textures.n_dead_leaves=2",
+    "train.iterations=120", "train.eval_every_it=60", "train.resume_every_it=40", "train.log_every_it=20",
+    "train.controller_start_it=20",
+    "learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10",
+]
+
+
+def short_config(*extra) -> RunConfig:
+    return apply_overrides(RunConfig(), SHORT + list(extra))
+
+
+def _tensors(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _tensors(v, f"{prefix}{k}.")
+        elif isinstance(v, torch.Tensor):
+            yield f"{prefix}{k}", v
+
+
+@pytest.mark.parametrize("architecture", ["predictive"])
+def test_resume_equals_uninterrupted(tmp_path, architecture):
+    cfg = short_config(f"learner.encoder.architecture=\"{architecture}\"")
+    train(tmp_path / "a", cfg, progress=False)
+    train(tmp_path / "b", cfg, progress=False, stop_at=97)  # killed between checkpoints (last one at 80)
+    assert not (tmp_path / "b" / "checkpoints" / "eval_0000120.pt").exists()
+    train(tmp_path / "b", resume=True, progress=False)
+    for name in ("metrics.jsonl",):
+        rows_a = [json.loads(x) for x in (tmp_path / "a" / name).read_text().splitlines()]
+        rows_b = [json.loads(x) for x in (tmp_path / "b" / name).read_text().splitlines()]
+        strip = lambda rows: [{k: v for k, v in r.items() if k != "it_per_s"} for r in rows]  # noqa: E731
+        assert strip(rows_a) == strip(rows_b)
+    a = load_checkpoint(tmp_path / "a" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
+    b = load_checkpoint(tmp_path / "b" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
+    ta, tb = dict(_tensors(a["learner"])), dict(_tensors(b["learner"]))
+    assert ta.keys() == tb.keys()
+    for k in ta:
+        assert torch.equal(ta[k], tb[k]), k
+    assert sorted(list_eval_checkpoints(tmp_path / "a")) == [0, 60, 120]
+
+
+def test_metrics_are_finite_and_learning_happens(tmp_path):
+    train(tmp_path / "r", short_config(), progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == list(range(20, 121, 20))
+    for r in rows:
+        assert all(np.isfinite(v) for v in r.values())
+    first = load_checkpoint(tmp_path / "r" / "checkpoints" / "eval_0000000.pt", kind="evaluation")
+    last = load_checkpoint(tmp_path / "r" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
+    assert not torch.equal(first["learner"]["nac"]["theta"], last["learner"]["nac"]["theta"])
+
+
+def test_resume_rejects_foreign_and_incompatible_checkpoints(tmp_path):
+    cfg = short_config("train.iterations=40")
+    train(tmp_path / "r", cfg, progress=False)
+    path = tmp_path / "r" / RESUME_FILE
+    data = load_checkpoint(path, kind="resume")
+    save_checkpoint(path, {k: v for k, v in data.items() if k not in ("format", "version", "kind", "architecture")},
+                    kind="resume", architecture="sparse_coding")
+    with pytest.raises(CheckpointError, match="architecture 'sparse_coding'"):
+        train(tmp_path / "r", resume=True, progress=False)
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="truncated or corrupt"):
+        train(tmp_path / "r", resume=True, progress=False)
