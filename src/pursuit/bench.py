@@ -54,12 +54,65 @@ def bench_world(backend: str, n_steps: int = 100, seed: int = 0) -> dict[str, fl
     return {"backend": name, "env_step_ms": step_ms, "render_window_ms": render_ms}
 
 
-def run_bench(backends: list[str], n_steps: int) -> dict:
-    """All benchmarks; a backend that cannot start is reported with its error instead of numbers."""
-    report: dict = {"machine": matmul_gflops(), "world": {}}
-    for backend in backends:
-        try:
-            report["world"][backend] = bench_world(backend, n_steps)
-        except Exception as err:  # noqa: BLE001 - report, don't crash the whole benchmark
-            report["world"][backend] = {"error": f"{type(err).__name__}: {err}"}
+def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] = ("predictive",),
+              parts: tuple[str, ...] = ("world", "encoder", "training")) -> dict:
+    """All benchmarks; a backend that cannot start is reported with its error instead of numbers.
+
+    ``world``: ms per env step and per render for each backend; ``encoder``: ms per component per architecture
+    (paper sizes, learning) and the ratio to the matmul limit; ``training``: ms per training iteration, all
+    included, per backend.
+    """
+    report: dict = {"machine": matmul_gflops()}
+    if "world" in parts:
+        report["world"] = {b: _guard(bench_world, b, n_steps) for b in backends}
+    if "encoder" in parts:
+        from pursuit.encoder.pathway import EncoderConfig, bench_encoder
+
+        report["encoder"] = {a: bench_encoder(EncoderConfig(architecture=a), n_iter=max(10, n_steps // 4))
+                             for a in architectures}
+    if "training" in parts:
+        report["training"] = {b: _guard(bench_training, b, max(20, n_steps // 2)) for b in backends}
     return report
+
+
+def _guard(fn, backend: str, n: int) -> dict:
+    try:
+        return fn(backend, n)
+    except Exception as err:  # noqa: BLE001 - report, don't crash the whole benchmark
+        return {"error": f"{type(err).__name__}: {err}"}
+
+
+def bench_training(backend: str, n_steps: int = 100, seed: int = 0, architecture: str = "predictive") -> dict:
+    """ms per training iteration, all included (render, senses, encoder with learning, NAC), split into the
+    world's share (kinematics + render + senses) and the learner's share.
+
+    The learner is taken past the stage-2 warm-up and burn-in first, so the timed steps include stage-2 learning.
+    """
+    from pursuit.config import apply_overrides
+    from pursuit.learn.loop import init_learner, learner_step, observation_tensors
+    from pursuit.settings import RunConfig
+    from pursuit.world.scene import World
+
+    cfg = apply_overrides(RunConfig(), [f'world.render.backend="{backend}"',
+                                        f'learner.encoder.architecture="{architecture}"',
+                                        "learner.encoder.stage2.warmup_it=0", "learner.encoder.stage2.burnin_it=5"])
+    world = World(cfg.world, seed=seed)
+    learner = init_learner(cfg.learner, seed)
+    step = world.observe()
+    world_ms, learner_ms = [], []
+    try:
+        for i in range(n_steps + 10):
+            t0 = time.perf_counter()
+            windows, proprio, reset = observation_tensors([step])
+            decision, learner = learner_step(cfg.learner, learner, windows, proprio, reset)
+            t1 = time.perf_counter()
+            step = world.step(decision.actions[0])
+            t2 = time.perf_counter()
+            if i >= 10:  # past the burn-in
+                learner_ms.append((t1 - t0) * 1e3)
+                world_ms.append((t2 - t1) * 1e3)
+    finally:
+        world.close()
+    w, lr = statistics.median(world_ms), statistics.median(learner_ms)
+    return {"backend": backend, "architecture": architecture, "world_ms": w, "learner_ms": lr,
+            "iteration_ms": statistics.median([a + b for a, b in zip(world_ms, learner_ms)])}

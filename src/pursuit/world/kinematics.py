@@ -137,23 +137,28 @@ class Kinematics:
         q = {EYE_JOINTS[0]: eye[:, 0], EYE_JOINTS[1]: eye[:, 1]}
         return self._fk(self._eye_chain, q, len(eye))
 
-    def gaze_angles_to_point(self, point_world: np.ndarray, iterations: int = 8) -> np.ndarray:
+    def gaze_angles_to_point(self, point_world: np.ndarray) -> np.ndarray:
         """Eye angles [pan, tilt] (B,2) in deg that put ``point_world`` (B,3, m) on the optical axis.
 
-        Gauss-Newton on the normalised image coordinates, started from the small-angle solution at (0, 0);
-        it converges to machine precision in a few iterations because the eye turns about its own centre.
+        Closed form: the eye turns about its own centre, tilt (outer joint) about the zero-pose camera x axis and
+        pan (inner) about the tilted camera y axis, so the optical axis is (sin p, -cos p sin t, cos p cos t) in
+        the zero-pose camera frame (checked against the numerical solution in the tests).
         """
-        point = np.atleast_2d(np.asarray(point_world, np.float64))
-        ang = np.zeros((len(point), 2))
-        for _ in range(iterations):
-            res = self._gaze_residual(ang, point)  # (B,2)
-            step = 1e-4
-            jac = np.stack([(self._gaze_residual(ang + step * e, point) - res) / step for e in np.eye(2)], -1)
-            ang = ang - np.linalg.solve(jac, res[..., None])[..., 0]
-        return ang
+        zero = self._zero_eye
+        d = np.einsum("ji,bj->bi", zero[:3, :3], np.atleast_2d(np.asarray(point_world, np.float64)) - zero[:3, 3])
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        pan = np.arcsin(np.clip(d[:, 0], -1.0, 1.0))
+        tilt = np.arctan2(-d[:, 1], d[:, 2])
+        return np.degrees(np.stack([pan, tilt], axis=-1))
 
-    def _gaze_residual(self, ang: np.ndarray, point: np.ndarray) -> np.ndarray:
-        """Normalised image coordinates (x/z, y/z) (B,2) of ``point`` for eye angles ``ang`` (deg)."""
+    @property
+    def _zero_eye(self) -> np.ndarray:
+        if not hasattr(self, "_zero_eye_pose"):
+            self._zero_eye_pose = self.eye_pose(np.zeros((1, 2)))[0]
+        return self._zero_eye_pose
+
+    def gaze_residual(self, ang: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """Normalised image coordinates (x/z, y/z) (B,2) of ``point`` for eye angles ``ang`` (deg); 0 on the axis."""
         cam = world_to_camera(self.eye_pose(ang), point)
         return cam[:, :2] / cam[:, 2:3]
 

@@ -1,0 +1,130 @@
+"""Encoder outputs: visual features phi_v (Eq. 5-6), the reward (Eq. 11-12) and proprioceptive features phi_p.
+
+phi_v and the reward are pure functions of projections. phi_p needs normalisation statistics, kept as an explicit
+state (running mean/variance with the guards of TUNING §6 item 2), which can also be frozen after a pre-simulation
+(ALGORITHMS §5.2: "computed over the training data set").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+from torch import Tensor
+
+from pursuit.config import Validated, param
+
+# Layout of phi_p (16): [theta_a (4), dtheta_a (4), ddtheta_a (4), theta_e (2), dtheta_e (2)].
+PROPRIO_DIM = 16
+# Columns of phi_p that form the predictor input u (12): [theta_a, dtheta_a, theta_e, dtheta_e] (ALGORITHMS §4).
+PREDICTOR_INPUT_IDX = tuple(range(0, 8)) + tuple(range(12, 16))
+
+
+def visual_features(energy2: Tensor) -> Tensor:
+    """phi_v (Eq. 5-6): mean over patches of the squared stage-2 projection lengths, scales concatenated.
+
+    Args:
+        energy2: (B, S, P, M) squared lengths |p_{2,s,m,i}(t)|^2.
+
+    Returns:
+        (B, S*M) float32, fine scale first (512 in the paper); entries in [0, 1] for unit-norm stage-2 inputs.
+    """
+    return energy2.mean(dim=2).flatten(1)
+
+
+def reward(p1: Tensor, p1_prev: Tensor) -> Tensor:
+    """Eq. 11-12: r = -1/2 sum_s e_s, e_s = mean_i max_n |p_{1,s,n,i}(t) - p_{1,s,n,i}(t-1)|^2.
+
+    It penalises any change of the stage-1 projections, so it is 0 for a stabilised (static) image.
+
+    Args:
+        p1, p1_prev: (B, S, P, N, 2) stage-1 projections at t and t-1.
+
+    Returns:
+        (B,) reward, <= 0 (>= -4 S/2 for unit-norm patches).
+    """
+    d = p1 - p1_prev
+    d0, d1 = d[..., 0], d[..., 1]  # component form: faster than a reduction over the size-2 axis
+    e = (d0 * d0 + d1 * d1).amax(dim=-1).mean(dim=-1)  # (B,S)
+    return -0.5 * e.sum(dim=-1)
+
+
+def proprio_vector(theta_a: Tensor, dtheta_a: Tensor, ddtheta_a: Tensor, theta_e: Tensor, dtheta_e: Tensor) -> Tensor:
+    """Raw proprioceptive vector (B, 16) from arm (B, 4) and eye (B, 2) positions and differences (deg, deg/sample)."""
+    return torch.cat([theta_a, dtheta_a, ddtheta_a, theta_e, dtheta_e], dim=-1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NormConfig(Validated):
+    """Guarded running z-score (TUNING §6 item 2), used for phi_p (and usable for phi_v)."""
+
+    rate_floor: float = param(1e-3, low=0.0, high=1.0, low_open=True, doc="kappa: rate max(1/n, kappa)")
+    warmup: int = param(50, low=0, doc="output 0 for the first n samples (statistics still unreliable)")
+    clip: float = param(5.0, low=0.0, low_open=True, doc="clip the z-scores to +-clip")
+    eps: float = param(1e-8, low=0.0, low_open=True, doc="variance floor")
+    learn: bool = param(True, doc="keep updating (False: frozen statistics, e.g. from a pre-simulation)")
+
+
+@dataclass
+class NormState:
+    """Running statistics: mean (D,), var (D,), count () int64 (samples seen, envs counted one by one)."""
+
+    mean: Tensor
+    var: Tensor
+    count: Tensor
+
+
+def init_norm(dim: int, device: str | torch.device = "cpu") -> NormState:
+    """Empty statistics for a D-dimensional feature."""
+    return NormState(
+        mean=torch.zeros(dim, device=device), var=torch.ones(dim, device=device),
+        count=torch.zeros((), dtype=torch.int64, device=device),
+    )
+
+
+def update_norm(cfg: NormConfig, st: NormState, x: Tensor) -> NormState:
+    """Fold a batch x (B, D) into the statistics with rate max(1/n, kappa) per sample (exact mean at first).
+
+    The B rows are applied as one step with the batch mean (rate min(1, B·rate)), which equals the per-sample
+    rule when the rate is 1/n.
+    """
+    if not cfg.learn:
+        return st
+    b = x.shape[0]
+    n = st.count + b
+    rate = torch.clamp(b / n.to(x.dtype), min=min(1.0, b * cfg.rate_floor))
+    diff = x.mean(0) - st.mean
+    mean = st.mean + rate * diff
+    batch_var = x.var(0, unbiased=False) if b > 1 else torch.zeros_like(mean)
+    var = (1 - rate) * st.var + rate * (batch_var + (1 - rate) * diff.square())
+    first = st.count == 0  # the initial var = 1 is a placeholder, not a sample
+    var = torch.where(first, batch_var, var)
+    return NormState(mean=mean, var=var, count=n)
+
+
+def normalise(cfg: NormConfig, st: NormState, x: Tensor) -> Tensor:
+    """Guarded z-score of x (B, D): (x - mean)/sqrt(var + eps), clipped to +-clip, 0 during the warm-up."""
+    z = ((x - st.mean) / (st.var + cfg.eps).sqrt()).clamp(-cfg.clip, cfg.clip)
+    return torch.where(st.count >= cfg.warmup, z, torch.zeros_like(z))
+
+
+def proprio_features(cfg: NormConfig, st: NormState, raw: Tensor) -> tuple[Tensor, Tensor, NormState]:
+    """phi_p (B, 16) and the predictor input u (B, 12) from the raw vector (B, 16); updates the statistics first.
+
+    Returns:
+        (phi_p, u, new statistics).
+    """
+    st = update_norm(cfg, st, raw)
+    phi_p = normalise(cfg, st, raw)
+    return phi_p, phi_p[:, list(PREDICTOR_INPUT_IDX)], st
+
+
+def freeze(st: NormState) -> NormState:
+    """A copy of the statistics (pair with ``NormConfig(learn=False)`` to stop updating them)."""
+    return replace(st, mean=st.mean.clone(), var=st.var.clone(), count=st.count.clone())
+
+
+__all__ = [
+    "NormConfig", "NormState", "PREDICTOR_INPUT_IDX", "PROPRIO_DIM", "freeze", "init_norm", "normalise",
+    "proprio_features", "proprio_vector", "reward", "update_norm", "visual_features",
+]

@@ -1,0 +1,81 @@
+"""Encoder input: foveal windows -> normalised 10x10 patches (ALGORITHMS §1-§2), the first step of the visual pathway.
+
+Patch order is fixed everywhere: patch index ``i = 10*a + b`` for the top-left corner ``(5a, 5b)`` (row ``a``,
+column ``b``), and pixels inside a patch are flattened row-major (``d = 10*row + col``), which is what
+``torch.nn.functional.unfold`` produces.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+PATCH_PX = 10
+STRIDE_PX = 5
+WINDOW_PX = 55
+N_PATCHES = ((WINDOW_PX - PATCH_PX) // STRIDE_PX + 1) ** 2  # 100
+PATCH_DIM = PATCH_PX * PATCH_PX  # 100
+
+# eps of the unit-norm step: real texture patches have norms >> 1e-4 (pixel values O(0.1-1)), while the float32
+# round-off of a constant patch after mean removal is ~1e-6, so a blank patch stays ~0 instead of becoming noise.
+NORM_EPS = 1e-4
+
+_BINOMIAL5 = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
+
+
+def normalise_patches(x: Tensor, eps: float = NORM_EPS) -> Tensor:
+    """Zero-mean, unit-norm rows (ALGORITHMS §2): ``x <- x - mean(x); x <- x / max(||x||, eps)``.
+
+    Args:
+        x: (..., D) float32 raw patches.
+        eps: norm floor; patches with a smaller norm keep their (tiny) size, so blank patches stay ~0.
+
+    Returns:
+        (..., D) float32 normalised patches.
+    """
+    x = x - x.mean(dim=-1, keepdim=True)
+    x = x - x.mean(dim=-1, keepdim=True)  # second pass removes the round-off of the first mean (blank patches -> 0)
+    return x / x.norm(dim=-1, keepdim=True).clamp_min(eps)
+
+
+def extract_patches(windows: Tensor, eps: float = NORM_EPS) -> Tensor:
+    """Cut each 55x55 window into 100 overlapping 10x10 patches (stride 5) and normalise them (ALGORITHMS §2).
+
+    Args:
+        windows: (B, S, 55, 55) float32 foveal windows (S scales: fine, coarse), any intensity units.
+        eps: norm floor of :func:`normalise_patches`.
+
+    Returns:
+        (B, S, P=100, D=100) float32 patches x_{1,s,i}(t), zero-mean and unit-norm (norm ~0 for blank patches).
+    """
+    b, s, h, w = windows.shape
+    if (h, w) != (WINDOW_PX, WINDOW_PX):
+        raise ValueError(f"windows must be (B,S,{WINDOW_PX},{WINDOW_PX}), got {tuple(windows.shape)}")
+    cols = F.unfold(windows.reshape(b * s, 1, h, w), kernel_size=PATCH_PX, stride=STRIDE_PX)  # (B*S, D, P)
+    x = cols.transpose(1, 2).reshape(b, s, N_PATCHES, PATCH_DIM)
+    return normalise_patches(x, eps)
+
+
+def pyramid_reduce(img: Tensor) -> Tensor:
+    """One Gaussian-pyramid "reduce" step: 5-tap binomial blur, then keep every 2nd pixel (ALGORITHMS §1).
+
+    Used for the coarse scale: the central 110x110 px (0.2 deg/px) become 55x55 px at 0.4 deg/px. The blur avoids
+    the aliasing a plain decimation would add. Borders are reflected.
+
+    Args:
+        img: (..., H, W) float32 image(s), H and W even (e.g. (B, 110, 110)).
+
+    Returns:
+        (..., H/2, W/2) float32.
+    """
+    *lead, h, w = img.shape
+    x = img.reshape(-1, 1, h, w)
+    k = _BINOMIAL5.to(device=img.device, dtype=img.dtype)
+    x = F.pad(x, (2, 2, 2, 2), mode="reflect")
+    x = F.conv2d(x, k.view(1, 1, 1, 5))  # separable: rows, then columns
+    x = F.conv2d(x, k.view(1, 1, 5, 1))
+    return x[..., ::2, ::2].reshape(*lead, h // 2, w // 2)
+
+
+__all__ = ["N_PATCHES", "PATCH_DIM", "extract_patches", "normalise_patches", "pyramid_reduce"]

@@ -1,0 +1,386 @@
+"""The whole visual pathway of one iteration (ALGORITHMS §0): windows -> patches -> stage 1 (fixed) -> reward ->
+predictor (+update) -> stage 2 (+update) -> phi_v; plus the two Fig. 11 comparison pathways (§7).
+
+``architecture`` picks the pathway; everything else is shared code:
+* "predictive" (paper): stage 2 sees [p(t); p_hat(t)] (Eq. 3-4).
+* "no_prediction" (Fig. 11C, §7.1): stage 2 sees [p(t); p(t-1)], i.e. a predictor frozen to the identity.
+* "sparse_coding" (Fig. 11D, §7.2): matching pursuit on [x(t-1); x(t)], no stage 2, no predictor.
+The reward (Eq. 11-12) always comes from stage 1, so it is the same for all three pathways.
+
+The proprioceptive normalisation (phi_p and the predictor input u) lives in :mod:`pursuit.encoder.features`;
+``encode_step`` receives the already normalised u.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, is_dataclass, replace
+from typing import Any, Literal, NamedTuple
+
+import torch
+from torch import Tensor
+
+from pursuit.config import ConfigError, Validated, param
+from pursuit.encoder import features as feat
+from pursuit.encoder import gassom as gs
+from pursuit.encoder import predictor as pred
+from pursuit.encoder import sparse as sc
+from pursuit.encoder import stage2 as s2
+from pursuit.encoder.patches import N_PATCHES, PATCH_DIM, extract_patches
+
+N_SCALES = 2
+
+
+@dataclass(frozen=True, kw_only=True)
+class EncoderConfig(Validated):
+    """The visual pathway: which architecture, and the settings of its parts."""
+
+    architecture: Literal["predictive", "no_prediction", "sparse_coding"] = param(
+        "predictive", doc="paper model / Fig. 11C without prediction / Fig. 11D sparse coding"
+    )
+    reward: Literal["gassom", "sc_recon"] = param(
+        "gassom", doc="Eq. 11-12 from stage 1 (all pathways); sc_recon: AEC reconstruction reward (sparse only)"
+    )
+    patch_eps: float = param(1e-4, low=0.0, low_open=True, doc="norm floor of the patch normalisation")
+    stage2_form: Literal["full", "span"] = param(
+        "full", doc="span: the exact 198-d form of the no-prediction stage 2 (TUNING §9.1), 3-4x less work"
+    )
+    predictor: pred.PredictorConfig = param(default_factory=pred.PredictorConfig)
+    stage2: s2.Stage2Config = param(default_factory=s2.Stage2Config)
+    sparse: sc.SparseConfig = param(default_factory=sc.SparseConfig)
+
+    def _check(self) -> None:
+        if self.stage2_form == "span" and self.architecture != "no_prediction":
+            raise ConfigError("stage2_form = 'span' needs architecture = 'no_prediction' (fixed input span, §9.1)")
+
+
+def stage2_config(cfg: EncoderConfig) -> s2.Stage2Config:
+    """Stage-2 settings in effect: the warm-up (waiting for the predictor to settle) only applies to "predictive";
+    the span form's input map already centres x2."""
+    if cfg.architecture == "predictive":
+        return cfg.stage2
+    return replace(cfg.stage2, warmup_it=0, center=cfg.stage2.center and cfg.stage2_form == "full")
+
+
+@dataclass
+class EncoderState:
+    """Everything the encoder learns or carries between iterations (plain tensors; see :func:`state_dict`).
+
+    Attributes:
+        stage1: fixed stage-1 GASSOM, bases (S,N,100,2).
+        p_prev: (B,S,P,N,2) stage-1 projections p_1(t-1).
+        x_prev: (B,S,P,100) patches x_1(t-1) (the sparse pathway codes patch pairs).
+        fresh: (B,) bool, the image stream just broke: no reward, no learning, p(t-1) := p(t) on the next step.
+        it: () int64 iterations encoded.
+        predictor, stage2, sparse: the parts the architecture uses (None otherwise).
+        stage2_lift: (S,1024,198) orthonormal V of the span form (x2/|x2| = y·Vᵀ, B_1024 = V·B_198), else None.
+    """
+
+    stage1: gs.GassomState
+    p_prev: Tensor
+    x_prev: Tensor
+    fresh: Tensor
+    it: Tensor
+    predictor: pred.PredictorState | None = None
+    stage2: s2.Stage2State | None = None
+    sparse: sc.SparseState | None = None
+    stage2_lift: Tensor | None = None
+
+
+class EncoderOutput(NamedTuple):
+    """One iteration's results for B envs."""
+
+    phi_v: Tensor  # (B, 512) visual features (Eq. 5-6; sparse: mean squared MP coefficients)
+    reward: Tensor  # (B,) r(t) (Eq. 11-12), 0 where ``valid`` is False
+    valid: Tensor  # (B,) bool, False on the first step after a reset (no reward, no learning)
+    diagnostics: dict[str, Tensor]  # per-scale (S,) scalars: pred_gain, s2_entropy, s2_switch_rate, ...
+
+
+def init_encoder(
+    cfg: EncoderConfig, gen: torch.Generator, device: str | torch.device = "cpu",
+    stage1_state: gs.GassomState | None = None, batch: int = 1,
+) -> EncoderState:
+    """Fresh encoder for ``batch`` envs around a fixed stage 1.
+
+    Args:
+        cfg: encoder settings.
+        gen: torch generator on ``device`` (stream ``encoder.init``).
+        stage1_state: pre-trained stage-1 GASSOM (S=2, D=100); None loads the shipped bases.
+        batch: B, number of envs.
+    """
+    if stage1_state is None:
+        from pursuit.encoder.stage1 import load_shipped_bases
+
+        stage1_state = load_shipped_bases()
+    s1 = gs.load_state(gs.state_dict(stage1_state), device)
+    n = s1.bases.shape[1]
+    st = EncoderState(
+        stage1=s1, p_prev=torch.zeros(batch, N_SCALES, N_PATCHES, n, 2, device=device),
+        x_prev=torch.zeros(batch, N_SCALES, N_PATCHES, PATCH_DIM, device=device),
+        fresh=torch.ones(batch, dtype=torch.bool, device=device), it=torch.zeros((), dtype=torch.int64, device=device),
+    )
+    if cfg.architecture == "sparse_coding":
+        return replace(st, sparse=sc.init_sparse(cfg.sparse, N_SCALES, 2 * PATCH_DIM, gen, device))
+    in_map, lift = _in_map(cfg, s1)
+    dim = 4 * n if lift is None else lift.shape[-1]
+    st2 = s2.init_stage2(stage2_config(cfg), N_SCALES, dim, batch, gen, device, N_PATCHES, in_map)
+    st = replace(st, stage2=st2, stage2_lift=lift)
+    if cfg.architecture == "predictive":
+        st = replace(st, predictor=pred.init_predictor(cfg.predictor, N_SCALES, n, gen, device))
+    return st
+
+
+def _in_map(cfg: EncoderConfig, s1: gs.GassomState) -> tuple[Tensor, Tensor | None]:
+    """Fixed map A (S,R,1024) from the raw stage-2 input r to x2 = [p_1..p_N, q_1..q_N] = r·A, and the lift V.
+
+    predictive: r = [x(t), p_hat(t) flat] (R = 100 + 2N), A = blockdiag(B1, I); no_prediction: r = [x(t), x(t-1)]
+    (R = 200), A = blockdiag(B1, B1), where B1 (S,100,2N) holds the stage-1 bases (p_flat = x·B1, Eq. 2).
+    Span form (TUNING §9.1): r holds two zero-mean patches, so r = r·Q·Qᵀ with Q (200,198) orthonormal, and the
+    centred map restricted to them, Qᵀ·A·C = U Σ Vᵀ, is 198-d: stage 2 runs exactly on y = r·QUΣ with bases
+    B_1024 = V·B_198. Returns (QUΣ (S,200,198), V (S,1024,198)).
+    """
+    s, n, d, k = s1.bases.shape
+    b1 = s1.bases.permute(0, 2, 1, 3).reshape(s, d, n * k)
+    right = torch.eye(n * k, device=b1.device).expand(s, -1, -1) if cfg.architecture == "predictive" else b1
+    top = torch.cat([b1, torch.zeros(s, d, n * k, device=b1.device)], dim=-1)
+    bottom = torch.cat([torch.zeros(s, right.shape[1], n * k, device=b1.device), right], dim=-1)
+    a_map = torch.cat([top, bottom], dim=1)
+    if cfg.stage2_form == "full":
+        return a_map, None
+    # r only takes values in Z = {each 100-d half zero-mean} (198-d): restrict A·C to Z, then take its thin SVD
+    centre = torch.eye(d, dtype=torch.float64, device=b1.device) - 1.0 / d
+    q1 = torch.linalg.eigh(centre)[1][:, 1:]  # (100, 99) orthonormal basis of the zero-mean patches
+    q = torch.block_diag(q1, q1)  # (200, 198)
+    ac = (a_map - a_map.mean(-1, keepdim=True)).double()  # row-form A·C (S,200,1024)
+    u, sv, vh = torch.linalg.svd(q.T @ ac, full_matrices=False)  # (S,198,198), (S,198), (S,198,1024)
+    return (q @ (u * sv[..., None, :])).float(), vh.transpose(-1, -2).float()
+
+
+def stage2_bases(state: EncoderState) -> Tensor:
+    """Stage-2 bases in the 1024-d x2 coordinates (S,M,1024,2) (lifted from 198-d in the span form; Fig. 5)."""
+    b = state.stage2.gassom.bases
+    return b if state.stage2_lift is None else torch.einsum("sdr,smrk->smdk", state.stage2_lift, b)
+
+
+def _stage2_input(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tensor, p: Tensor, p_prev: Tensor,
+                  u: Tensor, keep: Tensor) -> tuple[Tensor, EncoderState, dict[str, Tensor]]:
+    """Raw stage-2 input r (see :func:`_in_map`); the predictor predicts (Eq. 3) and learns on the way."""
+    if cfg.architecture != "predictive":
+        return torch.cat([x, x_prev], dim=-1), st, {}
+    fwd = pred.forward(st.predictor, p_prev, u)
+    q = torch.where(keep[:, None, None, None, None], fwd.p_hat, p)  # p_hat = p right after a reset (§4)
+    diag = {"pred_gain": torch.zeros(p.shape[1], device=p.device)}
+    if bool(keep.any()):  # gain over the envs with a real p(t-1) only
+        diag["pred_gain"] = pred.prediction_gain(fwd.p_hat[keep], p_prev[keep], p[keep])
+        st = replace(st, predictor=pred.update_predictor(cfg.predictor, st.predictor, fwd, p_prev, p, u, keep))
+    return torch.cat([x, q.flatten(-2)], dim=-1), st, diag
+
+
+def _visual(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tensor, p: Tensor, p_prev: Tensor,
+            u: Tensor, keep: Tensor) -> tuple[Tensor, Tensor | None, EncoderState, dict[str, Tensor]]:
+    """phi_v (B,512), the optional sparse-coding reward and the updated learned parts."""
+    if cfg.architecture == "sparse_coding":
+        z = sc.patch_pairs(x, x_prev)
+        out, sp = sc.sparse_step(cfg.sparse, st.sparse, z, keep)
+        r = sc.recon_reward(z, out.residual) if cfg.reward == "sc_recon" else None
+        return out.features, r, replace(st, sparse=sp), {}
+    r, st, diag = _stage2_input(cfg, st, x, x_prev, p, p_prev, u, keep)
+    out2, st2 = s2.stage2_step(stage2_config(cfg), st.stage2, r, keep)
+    diag.update(s2_entropy=out2.entropy, s2_switch_rate=out2.switch_rate)
+    return feat.visual_features(out2.energy), None, replace(st, stage2=st2), diag
+
+
+def encode_step(
+    cfg: EncoderConfig, state: EncoderState, windows: Tensor, u: Tensor
+) -> tuple[EncoderOutput, EncoderState]:
+    """One iteration of the visual pathway for B envs (ALGORITHMS §0, Eq. 2-6, 11-12).
+
+    Args:
+        cfg: encoder settings.
+        state: state after t-1 (not mutated).
+        windows: (B, 2, 55, 55) float32 fine and coarse foveal windows at t (coarse already reduced to 55x55).
+        u: (B, 12) normalised predictor input [theta_a, dtheta_a, theta_e, dtheta_e] at t (features.py).
+
+    Returns:
+        (output, new state).
+    """
+    x = extract_patches(windows, cfg.patch_eps)  # (B,S,P,D)
+    p = gs.project(state.stage1, x)  # (B,S,P,N,2), Eq. 2
+    keep = ~state.fresh
+    p_prev = torch.where(keep[:, None, None, None, None], state.p_prev, p)
+    x_prev = torch.where(keep[:, None, None, None], state.x_prev, x)
+    r = feat.reward(p, p_prev)  # Eq. 11-12; exactly 0 on fresh streams
+    phi_v, r_sc, state, diag = _visual(cfg, state, x, x_prev, p, p_prev, u, keep)
+    if r_sc is not None:
+        r = torch.where(keep, r_sc, torch.zeros_like(r_sc))
+    new = replace(state, p_prev=p, x_prev=x, fresh=torch.zeros_like(keep), it=state.it + 1)
+    return EncoderOutput(phi_v=phi_v, reward=r, valid=keep, diagnostics=diag), new
+
+
+def reset_streams(state: EncoderState, mask: Tensor) -> EncoderState:
+    """Break the image stream of envs ``mask`` (B,) bool (texture change, eye reset, session switch; every 500 it.).
+
+    Their next step gives no reward, learns nothing, uses p(t-1) := p(t), and restarts the stage-2 HMM beliefs.
+    """
+    st = replace(state, fresh=state.fresh | mask)
+    if st.stage2 is not None:
+        st = replace(st, stage2=s2.reset_streams(st.stage2, mask))
+    return st
+
+
+def encoder_report(cfg: EncoderConfig, state: EncoderState) -> dict[str, Any]:
+    """Slow health numbers for periodic logging (the per-step ones are in ``EncoderOutput.diagnostics``):
+    stage-2 overlap, live nodes and phase (see :func:`stage2.stage2_report`), predictor / sparse step counters."""
+    rep: dict[str, Any] = {"it": int(state.it)}
+    if state.stage2 is not None:
+        rep.update({f"s2_{k}": v for k, v in s2.stage2_report(stage2_config(cfg), state.stage2).items()})
+    if state.predictor is not None:
+        rep["pred_step"] = int(state.predictor.step)
+    if state.sparse is not None:
+        rep["sparse_step"] = int(state.sparse.step)
+    return rep
+
+
+def state_dict(state: Any) -> dict[str, Any]:
+    """Nested dict of plain tensors (parts that are None are left out); ``torch.load(weights_only=True)`` safe."""
+    out: dict[str, Any] = {}
+    for f in fields(state):
+        v = getattr(state, f.name)
+        if v is not None:
+            out[f.name] = state_dict(v) if is_dataclass(v) else v
+    return out
+
+
+def load_state(d: dict[str, Any], device: str | torch.device | None = None) -> EncoderState:
+    """Inverse of :func:`state_dict`."""
+    def mv(t: Tensor) -> Tensor:
+        return t if device is None else t.to(device)
+
+    top = {k: mv(v) for k, v in d.items() if isinstance(v, Tensor)}
+    st = EncoderState(stage1=gs.load_state(d["stage1"], device), **top)
+    if "predictor" in d:
+        st = replace(st, predictor=pred.PredictorState(**{k: mv(v) for k, v in d["predictor"].items()}))
+    if "sparse" in d:
+        st = replace(st, sparse=sc.SparseState(**{k: mv(v) for k, v in d["sparse"].items()}))
+    if "stage2" in d:
+        t2 = {k: mv(v) for k, v in d["stage2"].items() if isinstance(v, Tensor)}
+        st = replace(st, stage2=s2.Stage2State(gassom=gs.load_state(d["stage2"]["gassom"], device), **t2))
+    return st
+
+
+def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
+    """Arithmetic (FLOP, multiply-add = 2) of one learning iteration for one env at the paper's sizes.
+
+    Counts the matrix work: stage-1 projection, reward, predictor forward + SGD, stage-2 whitening, projection,
+    HMM, basis and transition updates (or the sparse coder). Normalisations and Gram-Schmidt are O(D·N) extras.
+    """
+    s, p, d = N_SCALES, N_PATCHES, PATCH_DIM
+    f = 2 * s * p * d * 2 * n_nodes + 3 * s * p * n_nodes * 2  # stage 1 (Eq. 2) + reward (Eq. 12)
+    if cfg.architecture == "sparse_coding":
+        c = cfg.sparse
+        return f + sc.sparse_flops(s, p, 2 * d, c.n_atoms, c.n_active, c.learn)
+    c2 = cfg.stage2
+    r_dim = d + 2 * n_nodes if cfg.architecture == "predictive" else 2 * d
+    dim = 4 * n_nodes if cfg.stage2_form == "full" else 2 * (d - 1)
+    f += s2.stage2_flops(s, p, dim, c2.n_nodes, c2.whiten, c2.learn, r_dim)
+    if cfg.architecture == "predictive":
+        f += pred.predictor_flops(s, n_nodes, p, cfg.predictor.n_inputs, cfg.predictor.n_hidden)
+    return f
+
+
+__all__ = [
+    "EncoderConfig", "EncoderOutput", "EncoderState", "bench_encoder", "encode_step", "encoder_flops", "encoder_report",
+    "init_encoder",
+    "load_state", "matmul_gflops", "stage2_bases",
+    "reset_streams", "stage2_config", "state_dict",
+]
+
+
+def _time_ms(fn, n_iter: int, device: torch.device) -> float:
+    """Wall time of ``fn()`` in ms: the 20th percentile over ``n_iter`` calls after 3 warm-up calls (robust to
+    other processes on a shared machine, where the median mostly measures contention)."""
+    import time
+
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    for _ in range(3):
+        fn()
+    times = []
+    for _ in range(n_iter):
+        sync()
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * sorted(times)[len(times) // 5]
+
+
+def _learning_state(cfg: EncoderConfig, gen: torch.Generator, device: torch.device) -> EncoderState:
+    """A random-stage-1 encoder already in the stage-2 learning phase (identity whitener), for timing."""
+    st = init_encoder(cfg, gen, device, gs.init_state(gs.GassomConfig(), N_SCALES, gen, device), batch=1)
+    st = replace(st, fresh=torch.zeros_like(st.fresh))
+    if st.stage2 is not None:
+        c2 = stage2_config(cfg)
+        it = torch.full((), c2.warmup_it + c2.burnin_it + 1, dtype=torch.int64, device=device)
+        st = replace(st, stage2=replace(st.stage2, it=it, fresh=torch.zeros_like(st.stage2.fresh),
+                                        whitener=st.stage2.in_map.clone()))  # same shape as A·C·W
+    return st
+
+
+def matmul_gflops(device: str | torch.device = "cpu", n_iter: int = 20) -> float:
+    """float32 matmul throughput (GFLOP/s) at the encoder's dominant shape, (100 x 1024)(1024 x 512), 2 scales."""
+    dev = torch.device(device)
+    a, b = torch.randn(2, 100, 1024, device=dev), torch.randn(2, 1024, 512, device=dev)
+    return 2 * 2 * 100 * 1024 * 512 / (_time_ms(lambda: torch.bmm(a, b), n_iter, dev) * 1e6)
+
+
+def _bench_parts(cfg: EncoderConfig, gen: torch.Generator, dev: torch.device) -> dict[str, Any]:
+    """One closure per timed component, on random inputs at the paper's sizes (B = 1, learning phase)."""
+    st = _learning_state(replace(cfg, architecture="predictive", stage2_form="full"), gen, dev)
+    w, u = torch.rand(1, N_SCALES, 55, 55, generator=gen, device=dev), torch.randn(1, 12, generator=gen, device=dev)
+    x = extract_patches(w)
+    p = gs.project(st.stage1, x)
+    p_prev = p + 0.01 * torch.randn(p.shape, generator=gen, device=dev)
+    keep = torch.ones(1, dtype=torch.bool, device=dev)
+    gcfg = s2.gassom_config(cfg.stage2, 4 * p.shape[-2])
+    r = torch.cat([x, p_prev.flatten(-2)], -1)
+    y = s2.prepare_input(st.stage2, r, whitened=cfg.stage2.whiten)
+    proj = gs.project(st.stage2.gassom, y)
+    post = gs.filter(gcfg, st.stage2.gassom, gs.energy(proj), st.stage2.belief)
+    sst, z = sc.init_sparse(cfg.sparse, N_SCALES, 2 * PATCH_DIM, gen, dev), sc.patch_pairs(x, x)
+    full = _learning_state(cfg, gen, dev)
+
+    def pred_step():
+        fwd = pred.forward(st.predictor, p_prev, u)
+        return pred.update_predictor(cfg.predictor, st.predictor, fwd, p_prev, p, u, keep)
+
+    def s2_encode():
+        yy = s2.prepare_input(st.stage2, r, whitened=cfg.stage2.whiten)
+        return gs.filter(gcfg, st.stage2.gassom, gs.energy(gs.project(st.stage2.gassom, yy)), st.stage2.belief)
+
+    return {
+        "patches_ms": lambda: extract_patches(w),
+        "stage1_projection_ms": lambda: gs.project(st.stage1, x),
+        "reward_ms": lambda: feat.reward(p, p_prev),
+        "predictor_ms": pred_step,
+        "stage2_encode_ms": s2_encode,
+        "stage2_update_ms": lambda: gs.update(gcfg, st.stage2.gassom, y, proj, post, st.stage2.belief),
+        "sparse_ms": lambda: sc.sparse_step(cfg.sparse, sst, z, keep),
+        "encoder_ms": lambda: encode_step(cfg, full, w, u),
+    }
+
+
+def bench_encoder(cfg: EncoderConfig, n_iter: int = 30, device: str | torch.device = "cpu") -> dict[str, float]:
+    """Milliseconds per iteration (B = 1, paper sizes, learning phase) of each component and the whole encoder.
+
+    Returns keys ``patches_ms``, ``stage1_projection_ms``, ``reward_ms``, ``predictor_ms`` (forward + SGD),
+    ``stage2_encode_ms`` (whitening + projection + HMM, predictive input), ``stage2_update_ms`` (basis +
+    transition update), ``sparse_ms`` (sparse coder step), ``encoder_ms`` (``encode_step`` of
+    ``cfg.architecture``), ``encoder_mflop``, ``matmul_gflops`` and ``ratio_to_matmul`` (encoder time divided by
+    the time its arithmetic takes at the measured matmul rate). Uses the caller's torch thread setting.
+    """
+    dev = torch.device(device)
+    parts = _bench_parts(cfg, torch.Generator(device=dev).manual_seed(0), dev)
+    res = {name: _time_ms(fn, n_iter, dev) for name, fn in parts.items()}
+    res["encoder_mflop"] = encoder_flops(cfg) / 1e6
+    res["matmul_gflops"] = matmul_gflops(dev)
+    res["ratio_to_matmul"] = res["encoder_ms"] / (res["encoder_mflop"] / res["matmul_gflops"])
+    return res

@@ -1,0 +1,213 @@
+"""Proprioceptive prediction module (paper Eq. 3, ALGORITHMS §4): between stage 1 and stage 2 of the visual pathway.
+
+One small network per scale s and stage-1 node n (S x N = 2 x 256 = 512 networks), 12 -> 25 (tanh) -> 4 (linear).
+Its 4 outputs form the 2x2 matrix M_{s,n}(u) that maps the previous projection of every patch onto the predicted
+one: p_hat_{s,n,i}(t) = M_{s,n}(u(t)) p_{s,n,i}(t-1). All 512 networks are stacked parameter tensors applied with
+batched einsums; the SGD step uses the hand-written gradient (faster than autograd at these sizes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal, NamedTuple
+
+import torch
+from torch import Tensor
+
+from pursuit.config import Validated, param
+
+_IDENTITY_2X2 = (1.0, 0.0, 0.0, 1.0)  # row-major [alpha, beta, gamma, delta] of Eq. 3
+
+
+@dataclass(frozen=True, kw_only=True)
+class PredictorConfig(Validated):
+    """Settings of the 512 prediction networks (ALGORITHMS §4; step rule from TUNING §9.5, §10.2)."""
+
+    n_inputs: int = param(12, low=1, doc="u = normalised [theta_a(4), dtheta_a(4), theta_e(2), dtheta_e(2)]")
+    n_hidden: int = param(25, low=1, doc="tanh hidden units per network [paper]")
+    step_rule: Literal["per_node", "global", "plain"] = param(
+        "per_node",
+        doc="per_node: eta0/(2 mean_i|p_n(t-1)|^2 (1+|h|^2+|u|^2)) (TUNING §10.2, stable); "
+        "global: eta0/(2 mean|p(t-1)|^2) (diverged with the better stage 1); plain: eta0",
+    )
+    eta0: float = param(0.3, low=0.0, doc="base SGD step (0.3 for per_node, 0.1 global, 0.05 plain)")
+    power_floor: float = param(1e-6, low=0.0, low_open=True, doc="floor of 2 mean|p(t-1)|^2 in the step divisor")
+    init_hidden_scale: float = param(0.2886751, low=0.0, doc="hidden weights ~ U(+-scale); default 1/sqrt(12)")
+    init_out_scale: float = param(0.01, low=0.0, doc="output weights ~ U(+-scale); output bias = identity 2x2")
+    learn: bool = param(True, doc="update the networks online (False: frozen, e.g. at test time)")
+
+
+@dataclass
+class PredictorState:
+    """Learned parameters of all S x N networks (checkpointable: plain tensors).
+
+    Attributes:
+        w1: (S, N, I=12, H=25) input -> hidden weights.
+        b1: (S, N, H) hidden biases.
+        w2: (S, N, H, 4) hidden -> output weights.
+        b2: (S, N, 4) output biases; identity [1, 0, 0, 1] at init, so M starts as "no image motion".
+        step: () int64 number of updates taken.
+    """
+
+    w1: Tensor
+    b1: Tensor
+    w2: Tensor
+    b2: Tensor
+    step: Tensor
+
+
+class PredictorForward(NamedTuple):
+    """One forward pass, kept for the update (no hidden state on any object)."""
+
+    p_hat: Tensor  # (B, S, P, N, 2) predicted projections p_hat(t) (Eq. 3)
+    hidden: Tensor  # (B, S, N, H) tanh activations
+    mat: Tensor  # (B, S, N, 2, 2) the matrices M_{s,n}(u)
+
+
+def init_predictor(
+    cfg: PredictorConfig, n_scales: int, n_nodes: int, gen: torch.Generator, device: str | torch.device = "cpu"
+) -> PredictorState:
+    """Fresh networks that predict the identity map (ALGORITHMS §4 initialisation).
+
+    Args:
+        cfg: predictor settings.
+        n_scales, n_nodes: S and N (2 and 256 in the paper).
+        gen: torch generator (stream ``encoder.init``) on ``device``.
+    """
+    s, n, i, h = n_scales, n_nodes, cfg.n_inputs, cfg.n_hidden
+    kw = dict(generator=gen, device=device, dtype=torch.float32)
+    w1 = (torch.rand(s, n, i, h, **kw) * 2 - 1) * cfg.init_hidden_scale
+    w2 = (torch.rand(s, n, h, 4, **kw) * 2 - 1) * cfg.init_out_scale
+    b2 = torch.tensor(_IDENTITY_2X2, device=device).expand(s, n, 4).clone()
+    return PredictorState(
+        w1=w1, b1=torch.zeros(s, n, h, device=device), w2=w2, b2=b2,
+        step=torch.zeros((), dtype=torch.int64, device=device),
+    )
+
+
+def _apply_2x2(m: Tensor, v: Tensor) -> Tensor:
+    """M·v per node for every patch: m (B,S,N,4) row-major 2x2, v (B,S,P,N,2) -> (B,S,P,N,2).
+
+    Written as component multiply-adds: 2-3x faster on a CPU than 512 tiny batched GEMMs or an einsum.
+    """
+    m = m[:, :, None]  # (B,S,1,N,4)
+    v0, v1 = v[..., 0], v[..., 1]
+    return torch.stack([m[..., 0] * v0 + m[..., 1] * v1, m[..., 2] * v0 + m[..., 3] * v1], dim=-1)
+
+
+def forward(state: PredictorState, p_prev: Tensor, u: Tensor) -> PredictorForward:
+    """Eq. 3 for every env, scale, node and patch.
+
+    Args:
+        state: network parameters.
+        p_prev: (B, S, P, N, 2) stage-1 projections p_1(t-1).
+        u: (B, I) normalised proprioceptive input at t.
+    """
+    hidden = torch.tanh(torch.einsum("bi,snih->bsnh", u, state.w1) + state.b1)  # (B,S,N,H)
+    out = torch.einsum("bsnh,snho->bsno", hidden, state.w2) + state.b2  # (B,S,N,4)
+    mat = out.unflatten(-1, (2, 2))  # (B,S,N,2,2), row-major [[alpha, beta], [gamma, delta]]
+    p_hat = _apply_2x2(out, p_prev)
+    return PredictorForward(p_hat=p_hat, hidden=hidden, mat=mat)
+
+
+def predict(state: PredictorState, p_prev: Tensor, u: Tensor) -> Tensor:
+    """Predicted projections p_hat_1(t) (B, S, P, N, 2) from p_1(t-1) (B, S, P, N, 2) and u (B, I) (Eq. 3)."""
+    return forward(state, p_prev, u).p_hat
+
+
+def _step_size(cfg: PredictorConfig, p_prev: Tensor, hidden: Tensor, u: Tensor, w: Tensor) -> Tensor:
+    """Step per network, shape (S, N, 1, 1) broadcastable onto every parameter (TUNING §9.5, §10.2).
+
+    The loss is quadratic in M with curvature 2 mean_i p pᵀ; dividing by its trace (and by the squared norms of the
+    layer inputs, as normalised LMS does) makes the step scale-free, so the tiny stage-1 projections (|p|^2 ~ 0.02)
+    neither stall nor blow up the update.
+    """
+    if cfg.step_rule == "plain":
+        shape = (p_prev.shape[1], p_prev.shape[3], 1, 1)  # (S,N,1,1)
+        return torch.full(shape, cfg.eta0, device=p_prev.device, dtype=p_prev.dtype)
+    q0, q1 = p_prev[..., 0], p_prev[..., 1]
+    power = (w[:, None, None] * (q0 * q0 + q1 * q1).sum(2)).sum(0) / p_prev.shape[2]  # (S,N) env-weighted
+    if cfg.step_rule == "global":
+        power = power.mean().expand_as(power)
+        return (cfg.eta0 / (2 * power).clamp_min(cfg.power_floor))[..., None, None]
+    h2 = torch.einsum("b,bsnh->sn", w, hidden.square())
+    u2 = (w * u.square().sum(-1)).sum()
+    eta = cfg.eta0 / ((2 * power).clamp_min(cfg.power_floor) * (1 + h2 + u2))
+    return eta[..., None, None]
+
+
+def update_predictor(
+    cfg: PredictorConfig, state: PredictorState, fwd: PredictorForward, p_prev: Tensor, p: Tensor, u: Tensor,
+    mask: Tensor | None = None,
+) -> PredictorState:
+    """One SGD step on L_{s,n} = mean_i |p_hat - p|^2 for every network (paper "Visual and Proprioceptive Features").
+
+    The gradient is averaged over the P patches (as in the paper) and over the envs in ``mask``.
+
+    Args:
+        cfg: predictor settings (``learn=False`` returns ``state`` unchanged).
+        state: parameters used to compute ``fwd``.
+        fwd: :func:`forward` output at t.
+        p_prev, p: (B, S, P, N, 2) projections p_1(t-1) and p_1(t).
+        u: (B, I) input used in ``fwd``.
+        mask: (B,) bool, envs allowed to learn (False on the first step after a reset); None = all.
+
+    Returns:
+        New state (the input is not modified).
+    """
+    if not cfg.learn:
+        return state
+    b, _, n_p = p.shape[:3]
+    w = torch.ones(b, device=p.device, dtype=p.dtype) if mask is None else mask.to(p.dtype)
+    w = w / w.sum().clamp_min(1.0)  # (B,) env weights of the mean gradient
+    err = fwd.p_hat - p  # (B,S,P,N,2)
+    e0, e1, q0, q1 = err[..., 0], err[..., 1], p_prev[..., 0], p_prev[..., 1]  # (B,S,P,N) each
+    g_mat = torch.stack([(e0 * q0).sum(2), (e0 * q1).sum(2), (e1 * q0).sum(2), (e1 * q1).sum(2)], -1)
+    g_mat = g_mat * (2.0 / n_p)  # dL/dM = (2/P) Σ_i e_i p_i(t-1)ᵀ, row-major (B,S,N,4)
+    g_w2 = torch.einsum("b,bsnh,bsno->snho", w, fwd.hidden, g_mat)
+    g_b2 = torch.einsum("b,bsno->sno", w, g_mat)
+    g_pre = torch.einsum("bsno,snho->bsnh", g_mat, state.w2) * (1 - fwd.hidden.square())  # back through tanh
+    g_w1 = torch.einsum("b,bi,bsnh->snih", w, u, g_pre)
+    g_b1 = torch.einsum("b,bsnh->snh", w, g_pre)
+    eta = _step_size(cfg, p_prev, fwd.hidden, u, w)  # (S,N,1,1)
+    return replace(
+        state,
+        w1=state.w1 - eta * g_w1, b1=state.b1 - eta[..., 0] * g_b1,
+        w2=state.w2 - eta * g_w2, b2=state.b2 - eta[..., 0] * g_b2,
+        step=state.step + 1,
+    )
+
+
+def cosine(a: Tensor, b: Tensor, eps: float = 1e-24) -> Tensor:
+    """Cosine similarity of 2-vectors along the last axis: (..., 2), (..., 2) -> (...).
+
+    Component arithmetic: reductions over a trailing axis of size 2 are slow strided kernels on a CPU.
+    """
+    a0, a1, b0, b1 = a[..., 0], a[..., 1], b[..., 0], b[..., 1]
+    return (a0 * b0 + a1 * b1) * torch.rsqrt(((a0 * a0 + a1 * a1) * (b0 * b0 + b1 * b1)).clamp_min(eps))
+
+
+def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor) -> Tensor:
+    """Per-scale gain of the predictor over the identity, cos(p_hat, p) - cos(p(t-1), p) (TUNING §9.5).
+
+    Args:
+        p_hat, p_prev, p: (B, S, P, N, 2).
+
+    Returns:
+        (S,) mean over envs, patches and nodes. Compare with a zero-input control (TUNING §10.2).
+    """
+    return (cosine(p_hat, p) - cosine(p_prev, p)).mean(dim=(0, 2, 3))
+
+
+def predictor_flops(n_scales: int, n_nodes: int, n_patches: int, n_inputs: int = 12, n_hidden: int = 25) -> int:
+    """Arithmetic (multiply + add = 2 FLOP) of one forward + update for one env."""
+    nets = n_scales * n_nodes
+    fwd = nets * (2 * n_inputs * n_hidden + 2 * n_hidden * 4 + n_patches * 2 * 4)
+    bwd = nets * (n_patches * 2 * 4 * 2 + 2 * n_hidden * 4 * 2 + 2 * n_inputs * n_hidden)
+    return fwd + bwd
+
+
+__all__ = [
+    "PredictorConfig", "PredictorForward", "PredictorState", "cosine", "forward", "init_predictor", "predict",
+    "prediction_gain", "predictor_flops", "update_predictor",
+]

@@ -1,0 +1,127 @@
+"""Sparse-coding visual pathway (Fig. 11D, ALGORITHMS §7.2): replaces stage 2 + predictor in the comparison.
+
+Each patch pair [x(t-1); x(t)] (two normalised 10x10 patches, 200-d) is coded by matching pursuit with 10 atoms
+of a 256-atom dictionary per scale, learned online (AEC code ``SparseCoding.m``: D += η mean_i r_i a_iᵀ, then
+unit columns). Features: mean squared coefficient per atom, both scales -> 512, like phi_v (Eq. 5-6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from pursuit.config import Validated, param
+
+
+@dataclass(frozen=True, kw_only=True)
+class SparseConfig(Validated):
+    """Sparse coder settings (AEC code values, ALGORITHMS §7.2)."""
+
+    n_atoms: int = param(256, low=1, doc="dictionary size per scale (256 keeps phi_v 512-d)")
+    n_active: int = param(10, low=1, doc="matching-pursuit steps per patch (Basis_num_used = 10)")
+    lr: float = param(0.2, low=0.0, doc="dictionary step η (Shi-lab pursuit setting)")
+    learn: bool = param(True, doc="update the dictionary online")
+
+
+@dataclass
+class SparseState:
+    """Dictionary (S, D=200, K) with unit-norm columns, and the update counter () int64."""
+
+    dictionary: Tensor
+    step: Tensor
+
+
+class SparseOutput(NamedTuple):
+    """One step's results."""
+
+    coef: Tensor  # (B,S,P,K) matching-pursuit coefficients a
+    residual: Tensor  # (B,S,P,D) x - D a
+    features: Tensor  # (B, S*K) mean_i a_ik^2
+
+
+def init_sparse(cfg: SparseConfig, n_scales: int, dim: int, gen: torch.Generator,
+                device: str | torch.device = "cpu") -> SparseState:
+    """Dictionary U(-0.5, 0.5), columns normalised (AEC init); ``dim`` = 200 for two 10x10 patches."""
+    d = torch.rand(n_scales, dim, cfg.n_atoms, generator=gen, device=device) - 0.5
+    return SparseState(dictionary=d / d.norm(dim=1, keepdim=True), step=torch.zeros((), dtype=torch.int64,
+                                                                                       device=device))
+
+
+def patch_pairs(x: Tensor, x_prev: Tensor) -> Tensor:
+    """Spatio-temporal input (B,S,P,200) = [x(t-1); x(t)] from normalised patches (B,S,P,100) each."""
+    return torch.cat([x_prev, x], dim=-1)
+
+
+def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
+    """Exact matching pursuit in correlation space with the Gram matrix (ALGORITHMS §7.2).
+
+    c = Dᵀx; repeat n_active times: j = argmax|c|; a_j += c_j; c -= c_j G[:, j]. An atom may be picked twice.
+
+    Args:
+        dictionary: (S, D, K) unit-norm columns.
+        x: (S, R, D) rows to code (R = B·P).
+        n_active: number of pursuit steps.
+
+    Returns:
+        (S, R, K) coefficients a.
+    """
+    c = x @ dictionary  # (S,R,K)
+    gram = dictionary.transpose(1, 2) @ dictionary  # (S,K,K)
+    a = torch.zeros_like(c)
+    for _ in range(n_active):  # loops over pursuit steps only; all scales and patches at once
+        j = c.abs().argmax(-1, keepdim=True)  # (S,R,1)
+        cj = c.gather(-1, j)
+        a = a.scatter_add(-1, j, cj)
+        g_rows = torch.gather(gram, 1, j.expand(-1, -1, gram.shape[-1]))  # (S,R,K) = G[j, :] (G symmetric)
+        c = c - cj * g_rows
+    return a
+
+
+def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,
+                learn_mask: Tensor | None = None) -> tuple[SparseOutput, SparseState]:
+    """Code patch pairs z (B,S,P,D) and take one dictionary step D += η mean_i r_i a_iᵀ (then unit columns).
+
+    Args:
+        cfg: settings.
+        st: state (not mutated).
+        z: (B,S,P,D) inputs from :func:`patch_pairs`.
+        learn_mask: (B,) bool envs whose samples are learned from; None = all.
+    """
+    b, s, p, d = z.shape
+    zs = z.transpose(0, 1).reshape(s, b * p, d)
+    a = matching_pursuit(st.dictionary, zs, cfg.n_active)  # (S,BP,K)
+    r = zs - a @ st.dictionary.transpose(1, 2)
+    coef = a.view(s, b, p, -1).transpose(0, 1)
+    out = SparseOutput(coef=coef, residual=r.view(s, b, p, d).transpose(0, 1),
+                       features=coef.square().mean(dim=2).flatten(1))
+    if not cfg.learn:
+        return out, st
+    w = torch.ones(b, device=z.device) if learn_mask is None else learn_mask.to(z.dtype)
+    if not bool(w.any()):
+        return out, st
+    w = (w / (w.sum() * p)).repeat_interleave(p)  # (BP,) weights of the patch mean
+    dd = st.dictionary + cfg.lr * (r * w[:, None]).transpose(1, 2) @ a  # (S,D,K)
+    return out, replace(st, dictionary=dd / dd.norm(dim=1, keepdim=True).clamp_min(1e-12), step=st.step + 1)
+
+
+def recon_reward(z: Tensor, residual: Tensor) -> Tensor:
+    """AEC reconstruction reward r = -Σ_s |R_s|²_F / |X_s|²_F per env, (B,S,P,D) x2 -> (B,) (option 'sc_recon')."""
+    return -(residual.square().sum(dim=(2, 3)) / z.square().sum(dim=(2, 3)).clamp_min(1e-12)).sum(-1)
+
+
+def sparse_flops(n_scales: int, n_patches: int, dim: int, n_atoms: int, n_active: int, learn: bool) -> int:
+    """Arithmetic of one step for one env: correlations, Gram, pursuit updates, reconstruction, dictionary step."""
+    f = 2 * n_patches * dim * n_atoms + 2 * dim * n_atoms * n_atoms + n_active * 2 * n_patches * n_atoms
+    f += 2 * n_patches * n_atoms * dim  # residual
+    if learn:
+        f += 2 * n_patches * dim * n_atoms + 3 * dim * n_atoms
+    return n_scales * f
+
+
+__all__ = [
+    "SparseConfig", "SparseOutput", "SparseState", "init_sparse", "matching_pursuit", "patch_pairs",
+    "recon_reward", "sparse_flops", "sparse_step",
+]

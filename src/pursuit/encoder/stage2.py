@@ -1,0 +1,299 @@
+"""Stage 2 of the visual pathway (paper Eq. 4-5, ALGORITHMS §3.11, TUNING §9.4): an online GASSOM per scale.
+
+Input per patch: the normalised concatenation over the 256 stage-1 nodes of the actual and predicted projections,
+x2 = normalise([p_1..p_256, p_hat_1..p_hat_256]) in R^1024 (predictive pathway), or of [p(t); p(t-1)] without
+prediction (§7.1). Learning follows the TUNING §9.4 recipe, which replaced the collapsing §3.11 settings:
+(1) whiten x2 with statistics of a frozen burn-in, (2) per-node normalised step, (3) hard winners with a
+fast-shrinking neighbourhood, (4) σ_N = 0.1. Phases, counted in stage-2 iterations: warm-up (nothing learns,
+e.g. while the predictor settles) -> burn-in (second moments accumulate, no basis change) -> learning.
+
+Stage 2 may receive a raw input r (B,S,P,R) with a fixed linear map x2 = r·A, A = ``in_map`` (S,R,D). Because the
+whitened input W·x2/|W·x2| is scale-free, the centring, the normalisation and W fold into one fixed (R x D) matrix
+A·C·W after the burn-in. With r = [x(t); x(t-1)] (R = 200, no prediction) or [x(t); p_hat(t)] (R = 612), where x
+are the 100-d patches and A holds the fixed stage-1 bases, this removes 40-80% of the whitening arithmetic exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal, NamedTuple
+
+import torch
+from torch import Tensor
+
+from pursuit.config import ConfigError, Validated, param
+from pursuit.encoder import gassom
+
+
+@dataclass(frozen=True, kw_only=True)
+class Stage2Config(Validated):
+    """Stage-2 GASSOM and its input whitening (TUNING §9.4 recipe; §10.2 for the 1024-d form)."""
+
+    n_nodes: int = param(256, low=1, doc="M, stage-2 nodes per scale (16x16 lattice)")
+    sigma_n: float = param(0.1, low=1e-3, doc="σ_N (β = 50); 0.2 gave near-flat posteriors (TUNING §4)")
+    sigma_w: float = param(2.0, low=1e-3, doc="σ_W")
+    lr0: float = param(0.04, low=0.0, doc="λ_A: λ starts at λ_A + λ_C = 0.05 (TUNING §9.4 (2))")
+    lr_min: float = param(0.01, low=0.0, doc="λ_C: the 0.01 kept during RL (TUNING §9.4 'RL check')")
+    lr_tau: float = param(2000.0, low=1.0, doc="T_λ in learning steps")
+    sigma_h0: float = param(2.0, low=0.0, doc="σ_A of σ_h = 2 e^{-n/1000} + 0.3 (TUNING §9.4 (3))")
+    sigma_h_min: float = param(0.3, low=1e-3, doc="σ_C")
+    sigma_h_tau: float = param(1000.0, low=1.0, doc="T_σ in learning steps")
+    prior: Literal["learned", "fixed", "uniform"] = param("learned", doc="HMM prior; uniform gave the same result")
+    trans_lr: float = param(1e-3, low=0.0, high=1.0, doc="online-EM rate of the transition matrix (§3.6)")
+    whiten: bool = param(True, doc="whiten the input from the burn-in statistics (without it stage 2 collapsed)")
+    whiten_eps: float = param(1e-3, low=0.0, doc="eigenvalue floor, relative to the largest (1e-3 in 1024-d)")
+    warmup_it: int = param(1000, low=0, doc="iterations before the burn-in (predictive pathway only, TUNING §10.2)")
+    burnin_it: int = param(300, low=0, doc="iterations of whitening statistics (3e4 samples at P = 100)")
+    belief_reset_it: int = param(500, low=0, doc="reset all HMM beliefs every n iterations (0: only on request)")
+    learn: bool = param(True, doc="learn bases/transitions after the burn-in")
+    center: bool = param(True, doc="zero-mean x2 before normalising (False: the input map already centres)")
+
+    def _check(self) -> None:
+        if self.whiten and self.burnin_it < 1:
+            raise ConfigError("stage2.burnin_it must be >= 1 when stage2.whiten is true (the whitener needs data)")
+
+
+def gassom_config(cfg: Stage2Config, dim: int) -> gassom.GassomConfig:
+    """The GASSOM settings of stage 2 for inputs of dimension ``dim`` (1024, or 198 in the exact no-prediction form)."""
+    return gassom.GassomConfig(
+        n_nodes=cfg.n_nodes, dim=dim, k=2, sigma_n=cfg.sigma_n, sigma_w=cfg.sigma_w, lr0=cfg.lr0,
+        lr_min=cfg.lr_min, lr_tau=cfg.lr_tau, sigma_h0=cfg.sigma_h0, sigma_h_min=cfg.sigma_h_min,
+        sigma_h_tau=cfg.sigma_h_tau, step_rule="per_node", winner="hard", prior=cfg.prior, trans_lr=cfg.trans_lr,
+    )
+
+
+@dataclass
+class Stage2State:
+    """Everything stage 2 learns or carries between iterations (plain tensors; checkpointable).
+
+    Attributes:
+        gassom: bases (S,M,D,2), transitions (S,M,M), learning-step counter.
+        belief: (B,S,P,M) HMM filtering posteriors per patch stream.
+        fresh: (B,) bool, streams just reset: the next step uses the flat prior and skips learning.
+        cov: (S,D,D) float64 sum of y yᵀ over the burn-in samples.
+        cov_count: () int64 number of burn-in samples summed.
+        in_map: (S,R,D) fixed input map A with x2 = r·A, or an empty tensor for x2 = r (R = D).
+        whitener: (S,R,D) float32 A·C·W, with C the centring and W the symmetric whitening matrix, applied as
+            y_w = r·whitener / |r·whitener|; an empty tensor until the burn-in ends.
+        it: () int64 stage-2 iterations seen (drives the warm-up / burn-in phases and the belief resets).
+        win_counts: (S,M) int64 wins per node since the last :func:`reset_window` ("live" nodes).
+    """
+
+    gassom: gassom.GassomState
+    belief: Tensor
+    fresh: Tensor
+    cov: Tensor
+    cov_count: Tensor
+    in_map: Tensor
+    whitener: Tensor
+    it: Tensor
+    win_counts: Tensor
+
+
+class Stage2Output(NamedTuple):
+    """One step's results."""
+
+    energy: Tensor  # (B,S,P,M) squared projection lengths |p_2|^2 (the summands of Eq. 5)
+    posterior: Tensor  # (B,S,P,M)
+    entropy: Tensor  # (S,) mean posterior entropy (nats; ln M = flat)
+    switch_rate: Tensor  # (S,) fraction of non-fresh streams whose winner changed since t-1
+
+
+def init_stage2(
+    cfg: Stage2Config, n_scales: int, dim: int, batch: int, gen: torch.Generator, device: str | torch.device = "cpu",
+    n_patches: int = 100, in_map: Tensor | None = None,
+) -> Stage2State:
+    """Random orthonormal bases, flat beliefs, empty burn-in statistics.
+
+    Args:
+        cfg: stage-2 settings.
+        n_scales, dim, batch, n_patches: S, D (1024), B (envs), P (100 patch streams per env and scale).
+        gen: torch generator on ``device``.
+        in_map: (S,R,D) fixed map from the raw input r to x2 = r·A; None: r is x2.
+    """
+    g = gassom.init_state(gassom_config(cfg, dim), n_scales, gen, device)
+    m = cfg.n_nodes
+    in_map = torch.zeros(0, device=device) if in_map is None else in_map.to(device=device, dtype=torch.float32)
+    return Stage2State(
+        gassom=g, belief=torch.full((batch, n_scales, n_patches, m), 1.0 / m, device=device),
+        fresh=torch.ones(batch, dtype=torch.bool, device=device),
+        cov=torch.zeros(n_scales, dim, dim, dtype=torch.float64, device=device),
+        cov_count=torch.zeros((), dtype=torch.int64, device=device),
+        in_map=in_map, whitener=torch.zeros(0, device=device),
+        it=torch.zeros((), dtype=torch.int64, device=device),
+        win_counts=torch.zeros(n_scales, m, dtype=torch.int64, device=device),
+    )
+
+
+def phase(cfg: Stage2Config, st: Stage2State) -> Literal["warmup", "burnin", "learn"]:
+    """Phase at the current iteration (one host read of the counter)."""
+    it = int(st.it)
+    if it < cfg.warmup_it:
+        return "warmup"
+    return "burnin" if (cfg.whiten and it < cfg.warmup_it + cfg.burnin_it) else "learn"
+
+
+def whitening_matrix(cov: Tensor, count: Tensor, eps: float) -> Tensor:
+    """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) (TUNING §9.4 (1)); float32 (S,D,D).
+
+    The overall scale of W is irrelevant because the whitened input is re-normalised to unit length.
+    """
+    c = cov / count.clamp_min(1).to(cov.dtype)
+    lam, vec = torch.linalg.eigh(c)
+    lam = lam.clamp_min(0.0)
+    inv = (lam + eps * lam.amax(-1, keepdim=True) + 1e-30).rsqrt()
+    return ((vec * inv[..., None, :]) @ vec.transpose(-1, -2)).to(torch.float32)
+
+
+def _apply(r: Tensor, mat: Tensor) -> Tensor:
+    """r (B,S,P,R) times a per-scale matrix (S,R,D) -> (B,S,P,D), one GEMM per scale."""
+    b, s, p, d_in = r.shape
+    out = torch.bmm(r.transpose(0, 1).reshape(s, b * p, d_in), mat)
+    return out.view(s, b, p, -1).transpose(0, 1)
+
+
+def stage2_input(st: Stage2State, r: Tensor) -> Tensor:
+    """Un-whitened stage-2 input x2 = r·A (B,S,P,D) (or r itself without an input map)."""
+    return r if st.in_map.numel() == 0 else _apply(r, st.in_map)
+
+
+def prepare_input(st: Stage2State, r: Tensor, whitened: bool, center: bool = True) -> Tensor:
+    """Unit-norm stage-2 input y (B,S,P,D) from the raw input r (B,S,P,R) (TUNING §9.4 (1)).
+
+    Un-whitened: y = normalise(x2) (zero-mean if ``center``, unit-norm). Whitened: y_w = W·y/|W·y| =
+    r·(A·C·W)/|r·(A·C·W)|.
+    """
+    if not whitened:
+        x2 = stage2_input(st, r)
+        return gassom.normalise(x2) if center else x2 / x2.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    yw = _apply(r, st.whitener)
+    return yw / yw.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+
+
+def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> Tensor:
+    """Posteriors (B,S,P,M); streams marked fresh use the flat initial distribution (ALGORITHMS §3.3 reset)."""
+    post = gassom.filter(gcfg, st.gassom, q, st.belief)
+    if bool(st.fresh.any()):
+        flat = gassom.filter(gcfg, st.gassom, q, None)
+        post = torch.where(st.fresh[:, None, None, None], flat, post)
+    return post
+
+
+def _diagnostics(st: Stage2State, post: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Posterior entropy (S,), winner-switch rate (S,) and wins per node (S,M) of one step."""
+    entropy = -(post * post.clamp_min(1e-30).log()).sum(-1).mean(dim=(0, 2))
+    win = post.argmax(-1)  # (B,S,P)
+    keep = (~st.fresh).to(post.dtype)[:, None, None]
+    switched = (win != st.belief.argmax(-1)).to(post.dtype) * keep
+    switch = switched.sum(dim=(0, 2)) / (keep.sum() * post.shape[2]).clamp_min(1.0)
+    wins = torch.nn.functional.one_hot(win, post.shape[-1]).sum(dim=(0, 2))
+    return entropy, switch, wins
+
+
+def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, keep: Tensor) -> Stage2State:
+    """Accumulate y yᵀ over the envs in ``keep`` (B,) bool; freeze W at the last burn-in iteration."""
+    cov, count = st.cov, st.cov_count
+    if bool(keep.any()):
+        yk = y[keep].transpose(0, 1).flatten(1, 2).to(torch.float64)  # (S,BP,D)
+        cov, count = cov + yk.transpose(1, 2) @ yk, count + yk.shape[1]
+    whitener = st.whitener
+    if int(st.it) + 1 == cfg.warmup_it + cfg.burnin_it and int(count) > 0:
+        w = whitening_matrix(cov, count, cfg.whiten_eps)
+        if cfg.center:
+            w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
+        whitener = w if st.in_map.numel() == 0 else st.in_map @ w  # (S,R,D)
+    return replace(st, cov=cov, cov_count=count, whitener=whitener)
+
+
+def stage2_step(
+    cfg: Stage2Config, st: Stage2State, r: Tensor, learn_mask: Tensor | None = None,
+) -> tuple[Stage2Output, Stage2State]:
+    """Encode one frame of every patch stream and learn (Eq. 4; TUNING §9.4).
+
+    Args:
+        cfg: stage-2 settings.
+        st: state at t-1 (not mutated).
+        r: (B,S,P,R) raw stage-2 inputs, x2 = r·in_map (normalised here), e.g. x2 = [p(t); p_hat(t)] per
+            patch (D = 1024).
+        learn_mask: (B,) bool envs whose sample may be learned from (False right after a reset); None = all.
+
+    Returns:
+        (output, new state). Bases change only in the learning phase, from envs that are in ``learn_mask``
+        and not fresh.
+    """
+    ph = phase(cfg, st)
+    gcfg = gassom_config(cfg, st.gassom.bases.shape[2])
+    y = prepare_input(st, r, whitened=cfg.whiten and ph == "learn", center=cfg.center)
+    proj = gassom.project(st.gassom, y)
+    q = gassom.energy(proj)
+    post = _filter(gcfg, st, q)
+    entropy, switch, wins = _diagnostics(st, post)
+    keep = ~st.fresh if learn_mask is None else (~st.fresh) & learn_mask
+    if ph == "burnin":
+        st = _burnin(cfg, st, y, keep)
+    elif ph == "learn" and cfg.learn and bool(keep.any()):
+        all_keep = bool(keep.all())
+        prev = None if not all_keep else st.belief  # the EM step needs a valid γ̂(t-1) for every stream
+        sel = (lambda t: t) if all_keep else (lambda t: t[keep])
+        g = gassom.update(gcfg, st.gassom, sel(y), sel(proj), sel(post), prev_belief=prev)
+        st = replace(st, gassom=g)
+    it = st.it + 1
+    fresh = torch.zeros_like(st.fresh)
+    if cfg.belief_reset_it > 0 and int(it) % cfg.belief_reset_it == 0:
+        fresh = torch.ones_like(fresh)  # periodic restart of every chain (texture change, eye reset)
+    st = replace(st, belief=post, fresh=fresh, it=it, win_counts=st.win_counts + wins)
+    return Stage2Output(energy=q, posterior=post, entropy=entropy, switch_rate=switch), st
+
+
+def reset_streams(st: Stage2State, mask: Tensor) -> Stage2State:
+    """Mark the streams of envs ``mask`` (B,) bool as broken: flat prior and no learning on their next step."""
+    return replace(st, fresh=st.fresh | mask)
+
+
+def reset_window(st: Stage2State) -> tuple[Tensor, Stage2State]:
+    """Live-node count per scale (S,) (nodes that won at least once since the last call) and cleared counters."""
+    live = (st.win_counts > 0).sum(-1)
+    return live, replace(st, win_counts=torch.zeros_like(st.win_counts))
+
+
+def mean_overlap(bases: Tensor) -> Tensor:
+    """Mean pairwise subspace overlap |B_iᵀB_j|²_F / K over node pairs i != j, per scale: (S,M,D,K) -> (S,).
+
+    0 for orthogonal subspaces, 1 for identical ones; random 2-D pairs in D dims give ~K/D (TUNING §9.2).
+    Costs one (MK x D)(D x MK) product per scale, so call it for logging, not every iteration.
+    """
+    s, m, d, k = bases.shape
+    flat = bases.permute(0, 1, 3, 2).reshape(s, m * k, d)
+    gram = (flat @ flat.transpose(1, 2)).view(s, m, k, m, k).square().sum(dim=(2, 4)) / k  # (S,M,M)
+    off = gram.sum(dim=(1, 2)) - gram.diagonal(dim1=1, dim2=2).sum(-1)
+    return off / (m * (m - 1))
+
+
+def stage2_report(cfg: Stage2Config, st: Stage2State) -> dict[str, Tensor | str]:
+    """Health numbers for logging (TUNING §0 item 2, §6 item 6): overlap (S,), live nodes since the last
+    :func:`reset_window` (S,), the phase and the learning step. The overlap costs a Gram product per scale."""
+    return {
+        "overlap": mean_overlap(st.gassom.bases), "live": (st.win_counts > 0).sum(-1),
+        "phase": phase(cfg, st), "learn_step": st.gassom.step,
+    }
+
+
+def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened: bool, learn: bool,
+                 in_dim: int | None = None) -> int:
+    """FLOP (multiply-add = 2) of one stage-2 step for one env in the learning phase: whitening (r·A·C·W with
+    R = ``in_dim``, default D), projection, HMM prior, basis update and transition EM."""
+    bp, mk = n_patches, 2 * n_nodes
+    f = 2 * bp * dim * mk + 2 * bp * n_nodes * n_nodes  # projection + HMM prior (γ̂ A)
+    if whitened:
+        f += 2 * bp * (dim if in_dim is None else in_dim) * dim
+    if learn:
+        f += 2 * bp * dim * mk + 2 * dim * mk * 2 + 10 * dim * mk  # Σ x pᵀ, B·(Σ p pᵀ), Gram-Schmidt
+        f += 4 * bp * n_nodes * n_nodes  # transition EM (two more (BP x M)(M x M) products)
+    return n_scales * f
+
+
+__all__ = [
+    "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "mean_overlap", "phase",
+    "prepare_input", "reset_streams", "reset_window", "stage2_flops", "stage2_input", "stage2_report", "stage2_step",
+    "whitening_matrix",
+]

@@ -1,0 +1,114 @@
+"""The whole visual pathway (ALGORITHMS §0, §7) for all three architectures, on small stage sizes."""
+
+import io
+
+import pytest
+import torch
+
+from pursuit.config import ConfigError
+from pursuit.encoder import gassom as gs
+from pursuit.encoder import pathway as pw
+from pursuit.encoder import stage2 as s2
+
+from .gratings import gabor_stage1, grating_windows
+
+ARCHS = ["predictive", "no_prediction", "sparse_coding"]
+FORMS = [("predictive", "full"), ("no_prediction", "full"), ("no_prediction", "span"), ("sparse_coding", "full")]
+
+
+def _cfg(arch: str, form: str = "full") -> pw.EncoderConfig:
+    st2 = s2.Stage2Config(n_nodes=16, warmup_it=2, burnin_it=2)
+    return pw.EncoderConfig(architecture=arch, stage2=st2, sparse=pw.sc.SparseConfig(n_atoms=16), stage2_form=form)
+
+
+@pytest.mark.parametrize(("arch", "form"), FORMS)
+def test_pathway_smoke_and_round_trip(arch, form):
+    g = torch.Generator().manual_seed(0)
+    cfg = _cfg(arch, form)
+    st = pw.init_encoder(cfg, g, "cpu", gabor_stage1(64, g), batch=2)
+    frames = grating_windows(2, g, n_frames=9)
+    u = torch.randn(9, 2, 12, generator=g)
+    for t in range(7):
+        out, st = pw.encode_step(cfg, st, frames[t], u[t])
+        assert out.phi_v.shape == (2, 32) and torch.isfinite(out.phi_v).all() and (out.phi_v >= 0).all()
+        assert out.reward.shape == (2,) and torch.isfinite(out.reward).all()
+        assert out.valid.tolist() == [t > 0, t > 0]
+        assert (out.reward <= 0).all() and (out.reward < 0).all() == (t > 0)
+    buf = io.BytesIO()
+    torch.save(pw.state_dict(st), buf)
+    buf.seek(0)
+    st_loaded = pw.load_state(torch.load(buf, weights_only=True))
+    a, sa = pw.encode_step(cfg, st, frames[7], u[7])
+    b, sb = pw.encode_step(cfg, st_loaded, frames[7], u[7])
+    assert torch.equal(a.phi_v, b.phi_v) and torch.equal(a.reward, b.reward)
+    assert set(pw.state_dict(sa)) == set(pw.state_dict(sb))
+    rep = pw.encoder_report(cfg, sb)
+    assert rep["it"] == 8 and (arch == "sparse_coding") == ("s2_overlap" not in rep)
+
+
+def test_static_scene_reward_zero_and_reset():
+    g = torch.Generator().manual_seed(1)
+    cfg = _cfg("predictive")
+    st = pw.init_encoder(cfg, g, "cpu", gabor_stage1(64, g), batch=2)
+    w = grating_windows(2, g)[0]
+    u = torch.zeros(2, 12)
+    for _ in range(3):
+        out, st = pw.encode_step(cfg, st, w, u)
+    assert torch.equal(out.reward, torch.zeros(2))
+    out, st = pw.encode_step(cfg, st, torch.roll(w, 2, dims=-1), u)
+    assert (out.reward < 0).all()
+    st = pw.reset_streams(st, torch.tensor([True, False]))
+    out, st = pw.encode_step(cfg, st, torch.roll(w, 4, dims=-1), u)
+    assert out.valid.tolist() == [False, True] and out.reward[0] == 0 and out.reward[1] < 0
+
+
+def test_config_and_flops():
+    assert pw.EncoderConfig().architecture == "predictive"
+    with pytest.raises(ConfigError):
+        pw.EncoderConfig(architecture="nope")
+    f = {a: pw.encoder_flops(pw.EncoderConfig(architecture=a)) for a in ARCHS}
+    assert f["sparse_coding"] < f["no_prediction"] < f["predictive"]
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_paper_sizes_on_random_windows(arch):
+    g = torch.Generator().manual_seed(2)
+    cfg = pw.EncoderConfig(architecture=arch)
+    st = pw.init_encoder(cfg, g, "cpu", gs.init_state(gs.GassomConfig(), 2, g), batch=1)
+    for _ in range(2):
+        out, st = pw.encode_step(cfg, st, torch.rand(1, 2, 55, 55, generator=g), torch.randn(1, 12, generator=g))
+    assert out.phi_v.shape == (1, 512) and torch.isfinite(out.phi_v).all() and out.reward.item() < 0
+
+
+def test_bench_encoder_runs():
+    res = pw.bench_encoder(pw.EncoderConfig(), n_iter=2)
+    for key in ("stage1_projection_ms", "reward_ms", "predictor_ms", "stage2_encode_ms", "stage2_update_ms",
+                "sparse_ms", "encoder_ms"):
+        assert res[key] > 0
+    assert 500 < res["encoder_mflop"] < 1000 and res["ratio_to_matmul"] > 0
+
+
+def test_span_form_is_exact():
+    """TUNING §9.1: the 198-d no-prediction stage 2 sees exactly the 1024-d input, rotated (x2 = y·Vᵀ)."""
+    g = torch.Generator().manual_seed(5)
+    s1 = gs.init_state(gs.GassomConfig(), 2, g)
+    st2 = s2.Stage2Config(n_nodes=16, burnin_it=3, belief_reset_it=0)
+    cfgs = {f: pw.EncoderConfig(architecture="no_prediction", stage2_form=f, stage2=st2) for f in ("full", "span")}
+    sts = {f: pw.init_encoder(c, g, "cpu", s1) for f, c in cfgs.items()}
+    frames = torch.rand(5, 1, 2, 55, 55, generator=g)
+    for t in range(4):
+        for f in sts:
+            _, sts[f] = pw.encode_step(cfgs[f], sts[f], frames[t], torch.zeros(1, 12))
+    lift = sts["span"].stage2_lift
+    assert lift.shape == (2, 1024, 198)
+    assert torch.allclose(lift.transpose(1, 2) @ lift, torch.eye(198).expand(2, -1, -1), atol=1e-4)
+    x = pw.extract_patches(frames[4])
+    r = torch.cat([x, pw.extract_patches(frames[3])], -1)
+    for whitened in (False, True):
+        y = {f: s2.prepare_input(sts[f].stage2, r, whitened, pw.stage2_config(cfgs[f]).center) for f in sts}
+        lifted = torch.einsum("sdr,bspr->bspd", lift, y["span"])
+        assert torch.allclose(lifted, y["full"], atol=1e-4), whitened
+    assert pw.stage2_bases(sts["span"]).shape == (2, 16, 1024, 2)
+    assert pw.encoder_flops(cfgs["span"]) < 0.5 * pw.encoder_flops(cfgs["full"])
+    with pytest.raises(ConfigError):
+        pw.EncoderConfig(architecture="predictive", stage2_form="span")

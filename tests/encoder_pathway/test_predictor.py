@@ -1,0 +1,91 @@
+"""Prediction module (Eq. 3, ALGORITHMS §4): batched = loop over nodes, identity at init, learns a planted rotation."""
+
+from dataclasses import replace
+
+import torch
+
+from pursuit.encoder import predictor as pr
+
+
+def _rot(angle: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(angle), torch.sin(angle)
+    return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
+
+
+def test_identity_at_init():
+    g = torch.Generator().manual_seed(0)
+    st = pr.init_predictor(pr.PredictorConfig(init_out_scale=0.0), 2, 4, g)
+    p_prev = torch.randn(3, 2, 5, 4, 2, generator=g)
+    assert torch.allclose(pr.predict(st, p_prev, torch.randn(3, 12, generator=g)), p_prev)
+
+
+def _loop_reference(st, p_prev, p, u, eta):
+    """Plain per-network autograd SGD (float64), one node at a time."""
+    s_n, n_n = st.w1.shape[:2]
+    out = {k: getattr(st, k).clone() for k in ("w1", "b1", "w2", "b2")}
+    preds = torch.zeros_like(p)
+    for s in range(s_n):
+        for n in range(n_n):
+            w1, b1, w2, b2 = (getattr(st, k)[s, n].clone().requires_grad_() for k in ("w1", "b1", "w2", "b2"))
+            loss = 0.0
+            for b in range(p.shape[0]):
+                m = (torch.tanh(u[b] @ w1 + b1) @ w2 + b2).view(2, 2)
+                ph = p_prev[b, s, :, n] @ m.T  # (P,2)
+                preds[b, s, :, n] = ph.detach()
+                loss = loss + (ph - p[b, s, :, n]).square().sum(-1).mean() / p.shape[0]
+            loss.backward()
+            for k, t in zip(("w1", "b1", "w2", "b2"), (w1, b1, w2, b2)):
+                out[k][s, n] = t.detach() - eta[s, n] * t.grad
+    return preds, out
+
+
+def test_batched_equals_loop_over_nodes():
+    g = torch.Generator().manual_seed(1)
+    cfg = pr.PredictorConfig(step_rule="per_node", eta0=0.3, init_out_scale=0.3, n_hidden=5)
+    st = pr.init_predictor(cfg, 2, 3, g)
+    st = replace(st, **{k: getattr(st, k).double() for k in ("w1", "b1", "w2", "b2")})
+    p_prev = torch.randn(2, 2, 4, 3, 2, generator=g, dtype=torch.float64)
+    p = torch.randn(2, 2, 4, 3, 2, generator=g, dtype=torch.float64)
+    u = torch.randn(2, 12, generator=g, dtype=torch.float64)
+    fwd = pr.forward(st, p_prev, u)
+    new = pr.update_predictor(cfg, st, fwd, p_prev, p, u)
+    eta = pr._step_size(cfg, p_prev, fwd.hidden, u, torch.full((2,), 0.5, dtype=torch.float64))[..., 0, 0]
+    preds, ref = _loop_reference(st, p_prev, p, u, eta)
+    assert torch.allclose(fwd.p_hat, preds, atol=1e-12)
+    for k in ("w1", "b1", "w2", "b2"):
+        assert torch.allclose(getattr(new, k), ref[k], atol=1e-10), k
+
+
+def test_learns_planted_rotation():
+    """p(t) = R(a·u) p(t-1): the angle is a linear function of the input; the networks must find it."""
+    g = torch.Generator().manual_seed(2)
+    cfg = pr.PredictorConfig()
+    s_n, n_n, n_p = 2, 4, 50
+    st = pr.init_predictor(cfg, s_n, n_n, g)
+    a = 0.3 * torch.randn(12, generator=g)
+    cos_hat, cos_id = [], []
+    for it in range(1500):
+        u = 0.7 * torch.randn(1, 12, generator=g)
+        p_prev = 0.15 * torch.randn(1, s_n, n_p, n_n, 2, generator=g)
+        p = torch.einsum("bkl,bspnl->bspnk", _rot(u @ a), p_prev)
+        fwd = pr.forward(st, p_prev, u)
+        if it >= 1300:
+            cos_hat.append(pr.cosine(fwd.p_hat, p).mean())
+            cos_id.append(pr.cosine(p_prev, p).mean())
+        st = pr.update_predictor(cfg, st, fwd, p_prev, p, u)
+    c_hat, c_id = torch.stack(cos_hat).mean().item(), torch.stack(cos_id).mean().item()
+    print(f"planted rotation: cos(p_hat, p) = {c_hat:.4f}, identity {c_id:.4f}")
+    assert c_hat > 0.95 and c_hat > c_id + 0.1
+    assert torch.isfinite(st.w1).all() and int(st.step) == 1500
+
+
+def test_mask_skips_envs():
+    g = torch.Generator().manual_seed(3)
+    cfg = pr.PredictorConfig()
+    st = pr.init_predictor(cfg, 2, 3, g)
+    p_prev, p = torch.randn(2, 2, 4, 3, 2, generator=g), torch.randn(2, 2, 4, 3, 2, generator=g)
+    u = torch.randn(2, 12, generator=g)
+    mask = torch.tensor([True, False])
+    a = pr.update_predictor(cfg, st, pr.forward(st, p_prev, u), p_prev, p, u, mask)
+    b = pr.update_predictor(cfg, st, pr.forward(st, p_prev[:1], u[:1]), p_prev[:1], p[:1], u[:1])
+    assert torch.allclose(a.w1, b.w1, atol=1e-6) and torch.allclose(a.b2, b.b2, atol=1e-6)

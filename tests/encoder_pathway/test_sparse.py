@@ -1,0 +1,38 @@
+"""Sparse-coding pathway (ALGORITHMS §7.2): matching pursuit and the online dictionary step."""
+
+import torch
+
+from pursuit.encoder import sparse as sc
+from pursuit.encoder.patches import extract_patches
+
+
+def test_reconstruction_error_decreases_with_atoms():
+    g = torch.Generator().manual_seed(0)
+    cfg = sc.SparseConfig()
+    st = sc.init_sparse(cfg, 2, 200, g)
+    w0, w1 = torch.rand(2, 2, 55, 55, generator=g).unbind(0)
+    z = sc.patch_pairs(extract_patches(w1[None]), extract_patches(w0[None]))  # (1,2,100,200)
+    zs = z.transpose(0, 1).flatten(1, 2)
+    errs = []
+    for k in range(1, 11):
+        a = sc.matching_pursuit(st.dictionary, zs, k)
+        errs.append((zs - a @ st.dictionary.transpose(1, 2)).square().sum(-1).mean().item())
+    assert all(e1 < e0 for e0, e1 in zip(errs, errs[1:])), errs
+    assert errs[-1] < errs[0] < 2.0
+
+
+def test_step_shapes_unit_columns_and_learning():
+    g = torch.Generator().manual_seed(1)
+    cfg = sc.SparseConfig(n_atoms=32, lr=0.2)
+    st = sc.init_sparse(cfg, 2, 200, g)
+    z = sc.patch_pairs(extract_patches(torch.rand(3, 2, 55, 55, generator=g)),
+                       extract_patches(torch.rand(3, 2, 55, 55, generator=g)))
+    first = None
+    for _ in range(30):
+        out, st = sc.sparse_step(cfg, st, z)
+        err = out.residual.square().sum(-1).mean().item()
+        first = err if first is None else first
+    assert out.features.shape == (3, 64) and (out.features >= 0).all()
+    assert torch.allclose(st.dictionary.norm(dim=1), torch.ones(2, 32), atol=1e-5)
+    assert err < first  # the dictionary adapts to the repeated inputs
+    assert (sc.recon_reward(z, out.residual) <= 0).all()

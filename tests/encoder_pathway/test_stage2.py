@@ -1,0 +1,78 @@
+"""Stage 2 (TUNING §9.4 recipe) on drifting gratings: stays non-collapsed; phases and resets behave."""
+
+import torch
+
+from pursuit.encoder import gassom as gs
+from pursuit.encoder import stage2 as s2
+from pursuit.encoder.patches import extract_patches
+
+from .gratings import gabor_stage1, grating_windows
+
+SMALL = dict(n_nodes=16, warmup_it=0, burnin_it=20, sigma_h0=1.0, sigma_h_tau=100.0, lr_tau=300.0, belief_reset_it=50)
+
+
+def _run(cfg: s2.Stage2Config, iters: int = 300, n1: int = 64, batch: int = 2):
+    g = torch.Generator().manual_seed(0)
+    s1 = gabor_stage1(n1, g)
+    st = s2.init_stage2(cfg, 2, 4 * n1, batch, g)
+    for it in range(iters):
+        w = grating_windows(batch, g)
+        p0, p1 = gs.project(s1, extract_patches(w[0])), gs.project(s1, extract_patches(w[1]))
+        _, st = s2.stage2_step(cfg, st, torch.cat([p1.flatten(-2), p0.flatten(-2)], -1))  # [p(t); p(t-1)], §7.1
+        if it == iters - 101:
+            _, st = s2.reset_window(st)
+    live, _ = s2.reset_window(st)
+    return live, s2.mean_overlap(st.gassom.bases), st
+
+
+def test_recipe_stays_non_collapsed_on_gratings():
+    live, overlap, st = _run(s2.Stage2Config(**SMALL))
+    print(f"stage 2 on gratings: live {live.tolist()} of 16, overlap {overlap.tolist()}")
+    assert (live >= 12).all()
+    assert (overlap < 0.3).all()  # random start ~2/256; collapsed runs give 0.7-0.8, unwhitened 0.4
+    assert torch.allclose(st.gassom.bases.transpose(-1, -2) @ st.gassom.bases, torch.eye(2).expand(2, 16, 2, 2),
+                          atol=1e-4)
+    assert int(st.cov_count) == 20 * 2 * 100 - 100 * 2  # first step is fresh (no burn-in sample)
+
+
+def test_phases_and_resets():
+    cfg = s2.Stage2Config(n_nodes=4, warmup_it=2, burnin_it=2, belief_reset_it=3)
+    g = torch.Generator().manual_seed(1)
+    st = s2.init_stage2(cfg, 2, 8, 2, g, n_patches=5)
+    bases0 = st.gassom.bases.clone()
+    seen = []
+    for _ in range(6):
+        seen.append(s2.phase(cfg, st))
+        out, st = s2.stage2_step(cfg, st, torch.randn(2, 2, 5, 8, generator=g))
+        if seen[-1] != "learn":
+            assert torch.equal(st.gassom.bases, bases0)
+    assert seen == ["warmup", "warmup", "burnin", "burnin", "learn", "learn"]
+    assert st.whitener.shape == (2, 8, 8) and torch.isfinite(st.whitener).all()
+    assert bool(st.fresh.all())  # periodic reset after 6 = 2 x 3 iterations
+    st = s2.reset_streams(s2.replace(st, fresh=torch.zeros(2, dtype=torch.bool)), torch.tensor([False, True]))
+    assert st.fresh.tolist() == [False, True]
+    assert out.posterior.shape == (2, 2, 5, 4) and torch.allclose(out.posterior.sum(-1), torch.ones(2, 2, 5))
+
+
+def test_overlap_matches_diagnostics_module():
+    from pursuit.encoder import diagnostics
+
+    bases = gs.init_state(gs.GassomConfig(n_nodes=16, dim=30), 2, torch.Generator().manual_seed(3)).bases
+    ours = s2.mean_overlap(bases)
+    for s in range(2):
+        assert abs(ours[s].item() - diagnostics.mean_overlap(bases[s])) < 1e-5
+
+
+def test_folded_whitening_is_exact():
+    """r·(A·C·W)/|·| equals W·normalise(r·A)/|·| (the fold of centring, normalisation and W into one matrix)."""
+    g = torch.Generator().manual_seed(4)
+    a_map = torch.randn(2, 12, 20, generator=g, dtype=torch.float32)
+    cfg = s2.Stage2Config(n_nodes=4, warmup_it=0, burnin_it=3, belief_reset_it=0)
+    st = s2.init_stage2(cfg, 2, 20, 2, g, n_patches=5, in_map=a_map)
+    for _ in range(4):
+        _, st = s2.stage2_step(cfg, st, torch.randn(2, 2, 5, 12, generator=g))
+    r = torch.randn(2, 2, 5, 12, generator=g)
+    w = s2.whitening_matrix(st.cov, st.cov_count, cfg.whiten_eps)
+    ref = gs.normalise(r @ a_map[None]) @ w[None]  # W symmetric
+    ref = ref / ref.norm(dim=-1, keepdim=True)
+    assert torch.allclose(s2.prepare_input(st, r, whitened=True), ref, atol=1e-4)
