@@ -74,6 +74,80 @@ def _format_bench(report: dict) -> str:
     return "\n".join(lines)
 
 
+def cmd_train(args) -> int:
+    from pursuit.learn.run import DivergenceError, train
+    from pursuit.settings import resolve_config
+
+    if args.resume:
+        if args.config or args.overrides or args.architecture or args.seed is not None or args.iterations:
+            raise ConfigError("--resume continues a run with its own config.toml; do not pass settings with it")
+        run_dir, cfg = args.resume, None
+    else:
+        if not args.out:
+            raise ConfigError("give --out RUN (a new run folder) or --resume RUN")
+        overrides = list(args.overrides)
+        if args.architecture:
+            overrides.append("learner.encoder.architecture=" + args.architecture.replace("-", "_"))
+        if args.seed is not None:
+            overrides.append(f"seed={args.seed}")
+        if args.iterations is not None:
+            overrides.append(f"train.iterations={args.iterations}")
+        run_dir, cfg = args.out, resolve_config(args.config, overrides)
+    try:
+        train(run_dir, cfg, resume=bool(args.resume), progress=not args.quiet)
+    except DivergenceError as err:
+        print(f"pursuit: {err}", file=sys.stderr)
+        return 3
+    print(f"run finished: {run_dir}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from pathlib import Path
+
+    from pursuit.learn.evaluate import EvalConfig, evaluate_checkpoint
+    from pursuit.learn.run import list_eval_checkpoints
+    from pursuit.settings import resolve_config
+    from pursuit.world.scene import World
+
+    run = Path(args.run)
+    checkpoints = list_eval_checkpoints(run)
+    if not checkpoints:
+        raise ConfigError(f"{run} holds no evaluation checkpoints (checkpoints/eval_*.pt); is it a training run?")
+    chosen = sorted(checkpoints) if args.all else [args.checkpoint if args.checkpoint is not None else max(checkpoints)]
+    missing = [c for c in chosen if c not in checkpoints]
+    if missing:
+        raise ConfigError(f"no checkpoint at iteration {missing[0]}; available: {sorted(checkpoints)}")
+    cfg = resolve_config(str(run / "config.toml"), [])
+    ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed)
+    world = World(cfg.world, seed=cfg.seed)
+    results = {}
+    try:
+        for it in chosen:
+            if 0 in checkpoints and 0 not in results and not args.no_untrained:
+                results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg)
+            if it not in results:
+                results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg)
+    finally:
+        world.close()
+    out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
+                                           "test_seed": ecfg.test_seed}, "checkpoints": results}
+    (run / "evaluation.json").write_text(json.dumps(out, indent=2))
+    print(json.dumps(out, indent=2) if args.json else _format_eval(out))
+    return 0
+
+
+def _format_eval(out: dict) -> str:
+    lines = [f"tracking RMSE (deg/sample), {out['protocol']['trajectories']} trajectories x "
+             f"{out['protocol']['length_it']} iterations; mean ± s.e.m."]
+    for it, res in sorted(out["checkpoints"].items()):
+        lines.append(f"iteration {it}:")
+        for key, row in res.items():
+            if isinstance(row, dict):
+                lines.append(f"  {key:<24} {row['mean']:.3f} ± {row['sem']:.3f}")
+    return "\n".join(lines)
+
+
 def cmd_pretrain(args) -> int:
     from pursuit.encoder.stage1 import pretrain_main
 
