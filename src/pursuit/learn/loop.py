@@ -19,7 +19,15 @@ from pursuit.config import Validated, param
 from pursuit.control.nac import NacConfig, NacState, init_nac, nac_update
 from pursuit.control.policy import actor_forward, entropy, log_prob_gradient, sample_actions
 from pursuit.encoder import features as feat
-from pursuit.encoder.pathway import EncoderConfig, EncoderState, encode_step, init_encoder, reset_streams
+from pursuit.encoder import stage2 as s2
+from pursuit.encoder.pathway import (
+    EncoderConfig,
+    EncoderState,
+    encode_step,
+    encoder_report,
+    init_encoder,
+    reset_streams,
+)
 from pursuit.rng import torch_stream
 from pursuit.world.eye import N_ACTIONS
 from pursuit.world.scene import WorldStep
@@ -198,3 +206,17 @@ def window_row(means: dict[str, float], iteration: int, session_type: int, secon
         row["rmse_still_eye"] = math.sqrt(means.pop("target_speed_sq"))
         row.pop("target_speed_sq", None)
     return row
+
+
+def window_diagnostics(cfg: LearnerConfig, st: LearnerState) -> tuple[dict[str, float], LearnerState]:
+    """Slow stage-2 health numbers, once per metrics window (TUNING §6 item 6): mean pairwise subspace overlap
+    and live nodes (won at least once in the window) per scale; the live-node counters restart."""
+    if st.encoder.stage2 is None:
+        return {}, st
+    rep = encoder_report(cfg.encoder, st.encoder)
+    row = {}
+    for i, scale in enumerate(("fine", "coarse")):
+        row[f"s2_overlap_{scale}"] = float(rep["s2_overlap"][i])
+        row[f"s2_live_{scale}"] = float(rep["s2_live"][i])
+    _, stage2 = s2.reset_window(st.encoder.stage2)
+    return row, replace(st, encoder=replace(st.encoder, stage2=stage2))

@@ -27,6 +27,7 @@ from pursuit.learn.loop import (
     learner_step,
     observation_tensors,
     step_metrics,
+    window_diagnostics,
     window_row,
 )
 from pursuit.learn.metrics import MetricsSink, MetricWindow
@@ -170,6 +171,8 @@ def train(run_dir: str | Path, cfg: RunConfig | None = None, resume: bool = Fals
             if done % tcfg.log_every_it == 0:
                 elapsed = time.perf_counter() - t_window
                 row = window_row(window.means(), done, step.session_type, tcfg.log_every_it / max(elapsed, 1e-9))
+                slow, learner = window_diagnostics(cfg.learner, learner)
+                row.update(slow)
                 sink.write(row)
                 window.clear()
                 t_window = time.perf_counter()
