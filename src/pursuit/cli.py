@@ -120,19 +120,22 @@ def cmd_evaluate(args) -> int:
         raise ConfigError(f"no checkpoint at iteration {missing[0]}; available: {sorted(checkpoints)}")
     cfg = resolve_config(str(run / "config.toml"), [])
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed)
+    modes = tuple(args.modes.split(","))
+    if not set(modes) <= {"sampled", "greedy"}:
+        raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
     world = World(cfg.world, seed=cfg.seed)
     results = {}
     try:
         for it in chosen:
             if 0 in checkpoints and 0 not in results and not args.no_untrained:
-                results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg)
+                results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg, modes=modes)
             if it not in results:
-                results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg)
+                results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg, modes=modes)
     finally:
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
                                            "test_seed": ecfg.test_seed}, "checkpoints": results}
-    (run / "evaluation.json").write_text(json.dumps(out, indent=2))
+    Path(args.out_file or run / "evaluation.json").write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=2) if args.json else _format_eval(out))
     return 0
 
@@ -210,6 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectories", type=int, default=10)
     p.add_argument("--length", type=int, default=1000, help="iterations per test trajectory")
     p.add_argument("--test-seed", type=int, default=2018)
+    p.add_argument("--modes", default="sampled,greedy", help="action selection: sampled, greedy or both")
+    p.add_argument("--out-file", help="write the JSON here (default RUN/evaluation.json)")
     p.add_argument("--no-untrained", action="store_true", help="skip the untrained (iteration 0) reference")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)

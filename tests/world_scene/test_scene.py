@@ -82,3 +82,14 @@ def test_test_trajectory_starts_with_gaze_on_palm(world):
 def test_babbling_speed_is_calibrated_to_the_paper():
     sd = babbling_target_velocity_sd(WorldConfig(), n_samples=10_000)
     assert np.allclose(sd, [0.7337, 0.6387], rtol=0.1), sd
+
+
+def test_test_trajectory_ignores_the_curriculum(world):
+    n = 2 * world.cfg.schedule.reset_it + 5  # crosses reset and session boundaries of the curriculum
+    home = np.asarray(world.cfg.babble.home_deg, float)
+    arm = home + np.linspace(0, 3, n)[:, None] * np.array([1, -1, 1, 1])
+    world.start_test(arm, texture_index=0, distance_m=0.5)
+    steps = [world.step(np.array([5, 5])) for _ in range(n - 1)]
+    world.end_test()
+    assert not any(s.reset for s in steps) and all(s.session_type == 2 for s in steps)
+    assert np.allclose([s.proprio[:4] for s in steps], arm[1:], atol=1e-4)

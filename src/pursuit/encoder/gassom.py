@@ -39,6 +39,7 @@ from torch import Tensor
 from pursuit.config import ConfigError, Validated, param
 
 _EPS = 1e-8
+_LOG_TINY = -60.0  # log of the smallest neighbourhood weight kept (see neighbourhood)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -208,8 +209,17 @@ def project(state: GassomState, x: Tensor) -> Tensor:
 
 
 def energy(proj: Tensor) -> Tensor:
-    """Squared projection lengths q = ‖p‖² (the complex-cell energy, Eq. 5's summand): (...,N,K) -> (...,N)."""
+    """Squared projection lengths q = ‖p‖² (the complex-cell energy, Eq. 5's summand): (...,N,K) -> (...,N).
+
+    For K = 2 the two squares are added directly (same float32 result; a strided size-2 reduction is ~4x slower)."""
+    if proj.shape[-1] == 2:
+        return proj[..., 0].square().add_(proj[..., 1].square())
     return proj.pow(2).sum(-1)
+
+
+def _norm_k(proj: Tensor) -> Tensor:
+    """‖p‖ over the last (K) axis: (...,N,K) -> (...,N); explicit for K = 2 (see :func:`energy`)."""
+    return energy(proj).sqrt_() if proj.shape[-1] == 2 else proj.norm(dim=-1)
 
 
 def beta(cfg: GassomConfig) -> float:
@@ -263,7 +273,10 @@ def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
 def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tensor:
     """Per-sample node weights h (B,S,P,N) from posteriors (B,S,P,N): un-normalised lattice Gaussian, 1 at the
     winner (GASSOM code convention, §3.4); hard: h = G[argmax γ̂] (eq. 2.33), soft: h = γ̂ G (eq. 2.34)."""
-    g = torch.exp(-lattice_dist2(cfg.n_nodes, posterior.device) / (2.0 * sigma_h**2))  # (N,N), symmetric
+    arg = -lattice_dist2(cfg.n_nodes, posterior.device) / (2.0 * sigma_h**2)
+    # weights below e^-60 ≈ 1e-26 are set to 0: their contributions are ~1e-18 ulp of a basis entry, and letting
+    # them run into float32 denormals (σ_h ≈ 0.3 late in learning) makes exp and the update's passes ~2x slower
+    g = torch.exp(arg.clamp_min(_LOG_TINY)).masked_fill_(arg < _LOG_TINY, 0.0)  # (N,N), symmetric
     if cfg.winner == "soft":
         return posterior @ g
     return g[posterior.argmax(-1)]
@@ -280,7 +293,7 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
     n, k = proj.shape[-2:]
     pc = proj.transpose(0, 1).reshape(s, b * p, n, k)  # (S,BP,N,K)
     hs = h.transpose(0, 1).reshape(s, b * p, n)
-    w = hs / (pc.norm(dim=-1) + _EPS)  # (S,BP,N)
+    w = hs / (_norm_k(pc) + _EPS)  # (S,BP,N)
     if cfg.step_rule == "patch_mean":
         w = w / (b * p)
     elif cfg.step_rule == "per_node":  # TUNING §9.4 (2): move each node towards the mean of its own samples
@@ -288,10 +301,11 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
     wc = (lr * w)[..., None] * pc  # (S,BP,N,K), λ folded in
     xs = x.transpose(0, 1).reshape(s, b * p, d)
     xp = torch.bmm(wc.reshape(s, b * p, n * k).transpose(1, 2), xs).view(s * n, k, d)  # λ Σ W p xᵀ
-    m = torch.einsum("sbnk,sbnl->snkl", wc, pc).reshape(s * n, k, k)  # λ M_i
+    # λ M_i = Σ_b wc pcᵀ as one batched (K x BP)(BP x K) product per (s, n)
+    m = torch.bmm(wc.permute(0, 2, 3, 1).reshape(s * n, k, b * p), pc.permute(0, 2, 1, 3).reshape(s * n, b * p, k))
     eye = torch.eye(k, dtype=x.dtype, device=x.device)
     rows = bases.transpose(-1, -2).reshape(s * n, k, d)
-    new_rows = torch.baddbmm(xp, eye - m, rows)  # (I − λM) Bᵀ + λ Σ W p xᵀ
+    new_rows = xp.baddbmm_(eye - m, rows)  # (I − λM) Bᵀ + λ Σ W p xᵀ, in place (xp is ours): no 4 MB copy
     return new_rows.view(s, n, k, d).transpose(-1, -2)
 
 

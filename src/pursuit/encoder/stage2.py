@@ -166,8 +166,8 @@ def prepare_input(st: Stage2State, r: Tensor, whitened: bool, center: bool = Tru
     if not whitened:
         x2 = stage2_input(st, r)
         return gassom.normalise(x2) if center else x2 / x2.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    yw = _apply(r, st.whitener)
-    return yw / yw.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    yw = _apply(r, st.whitener)  # a fresh tensor: normalise it in place (saves a (B,S,P,D) allocation and pass)
+    return yw.div_(yw.norm(dim=-1, keepdim=True).clamp_min(1e-8))
 
 
 def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> Tensor:

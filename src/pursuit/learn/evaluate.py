@@ -116,7 +116,8 @@ def _summary(values: list[float]) -> dict:
     return {"mean": float(arr.mean()), "sem": sem, "per_trajectory": [float(v) for v in arr]}
 
 
-def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progress=None) -> dict:
+def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progress=None,
+                        modes: tuple[str, ...] = ("sampled", "greedy")) -> dict:
     """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`)."""
     from pursuit.config import from_dict
     from pursuit.learn.run import load_learner_state
@@ -125,5 +126,5 @@ def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progre
     data = load_checkpoint(path, kind="evaluation")
     cfg = from_dict(RunConfig, data["config"])
     learner = load_learner_state(data["learner"])
-    return {"iteration": int(data["iteration"]), **evaluate_learner(world, cfg.learner, learner, ecfg,
-                                                                     progress=progress)}
+    return {"iteration": int(data["iteration"]),
+            **evaluate_learner(world, cfg.learner, learner, ecfg, modes=modes, progress=progress)}

@@ -173,12 +173,16 @@ class World:
     def _begin_iteration(self, force_reset: bool = False) -> None:
         """Apply the curriculum at ``self.iteration``: session switches, texture and eye resets."""
         it, sched = self.iteration, self.cfg.schedule
+        if self.scripted_arm is not None:  # a test trajectory: no curriculum, no resets
+            self.session, self.reset_now = 2, force_reset
+            self._move_arm_and_plane()
+            return
         self.session = int(session_type(sched, it))
         self.reset_now = force_reset or bool(is_reset(sched, it))
-        if self.scripted_arm is None and (force_reset or is_session_start(sched, it)):
+        if force_reset or is_session_start(sched, it):
             self.arm_babbler.restart()
             self.plane_babbler.restart()
-        if self.reset_now and self.scripted_arm is None:
+        if self.reset_now:
             self._new_texture()
             self.eye = reset_eye(self.cfg.eye, 1)
         self._move_arm_and_plane()

@@ -1,0 +1,80 @@
+"""The sped-up GASSOM update (K = 2 energy/norm, in-place basis step, denormal-free neighbourhood) and the stage-2
+input normalisation equal the previous implementation (kept below as the reference) to float32 rounding."""
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from pursuit.encoder import gassom as gs
+from pursuit.encoder import stage2 as s2
+
+
+def _ref_orthonormalise(b):
+    rows = b.transpose(-1, -2)
+    for sweep in range(2):
+        k = rows.shape[-2]
+        gram = rows @ rows.transpose(-1, -2)
+        eye = torch.eye(k, dtype=rows.dtype)
+        far = bool((gram - eye).abs().amax() > 0.05)
+        jitter = 1e-12 + 1e-7 * gram.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None]
+        chol, _ = torch.linalg.cholesky_ex(gram + jitter * eye)
+        rows = torch.linalg.solve_triangular(chol, eye.expand_as(gram), upper=False) @ rows
+        if sweep == 0 and not far:
+            break
+    return rows.transpose(-1, -2)
+
+
+def _ref_update(cfg, st, x, proj, post):
+    """The previous gs.update (without the transition EM, which is unchanged)."""
+    lr, sigma_h = gs.schedules(cfg, st.step)
+    g = torch.exp(-gs.lattice_dist2(cfg.n_nodes) / (2.0 * sigma_h**2))
+    h = post @ g if cfg.winner == "soft" else g[post.argmax(-1)]
+    b, s, p, d = x.shape
+    n, k = proj.shape[-2:]
+    pc = proj.transpose(0, 1).reshape(s, b * p, n, k)
+    hs = h.transpose(0, 1).reshape(s, b * p, n)
+    w = hs / (pc.norm(dim=-1) + 1e-8)
+    if cfg.step_rule == "patch_mean":
+        w = w / (b * p)
+    elif cfg.step_rule == "per_node":
+        w = w / hs.sum(1, keepdim=True).clamp_min(1.0)
+    wc = (lr * w)[..., None] * pc
+    xs = x.transpose(0, 1).reshape(s, b * p, d)
+    xp = torch.bmm(wc.reshape(s, b * p, n * k).transpose(1, 2), xs).view(s * n, k, d)
+    m = torch.einsum("sbnk,sbnl->snkl", wc, pc).reshape(s * n, k, k)
+    rows = st.bases.transpose(-1, -2).reshape(s * n, k, d)
+    new_rows = torch.baddbmm(xp, torch.eye(k) - m, rows).view(s, n, k, d).transpose(-1, -2)
+    return replace(st, bases=_ref_orthonormalise(new_rows), step=st.step + 1)
+
+
+@pytest.mark.parametrize("k", [2, 3])
+@pytest.mark.parametrize("step0", [0, 20_000])  # σ_h ≈ 2.3 (dense h) and ≈ 0.3 (h underflows far from winners)
+@pytest.mark.parametrize("rule", ["per_node", "patch_sum"])
+def test_update_matches_previous_implementation(k, step0, rule):
+    gen = torch.Generator().manual_seed(3)
+    cfg = gs.GassomConfig(n_nodes=36, dim=40, k=k, lr0=0.04, lr_min=0.01, step_rule=rule, prior="uniform",
+                          sigma_h0=2.0, sigma_h_min=0.3, sigma_h_tau=1000.0)
+    st = gs.init_state(cfg, n_scales=2, gen=gen)
+    st = replace(st, step=torch.tensor(step0))
+    ref = st
+    for _ in range(6):
+        x = gs.normalise(torch.randn(2, 2, 7, cfg.dim, generator=gen))
+        proj, proj_ref = gs.project(st, x), gs.project(ref, x)
+        assert torch.equal(gs.energy(proj), proj.pow(2).sum(-1))
+        post = gs.filter(cfg, st, gs.energy(proj), None)
+        post_ref = gs.filter(cfg, ref, proj_ref.pow(2).sum(-1), None)
+        st = gs.update(cfg, st, x, proj, post)
+        ref = _ref_update(cfg, ref, x, proj_ref, post_ref)
+    assert (st.bases - ref.bases).abs().max() <= 1e-5
+    assert int(st.step) == int(ref.step)
+
+
+def test_prepare_input_matches_previous_implementation():
+    gen = torch.Generator().manual_seed(4)
+    st = s2.init_stage2(s2.Stage2Config(n_nodes=4), n_scales=2, dim=12, batch=2, gen=gen, n_patches=3)
+    st = replace(st, whitener=torch.randn(2, 12, 12, generator=gen))
+    r = torch.randn(2, 2, 3, 12, generator=gen)
+    yw = s2._apply(r, st.whitener)
+    ref = yw / yw.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    assert torch.equal(s2.prepare_input(st, r, whitened=True), ref)
