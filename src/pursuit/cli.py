@@ -18,6 +18,23 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
                    help="override one setting, e.g. --set world.plane.distance_m=0.5 (repeatable)")
 
 
+def _import_pybullet_quietly() -> None:
+    """pybullet prints its build time to the process's stdout (fd 1) on import; send it to stderr instead so
+    that ``--json`` output stays parseable."""
+    import os
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        import pybullet  # noqa: F401
+    except ImportError:
+        pass
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def cmd_config(args) -> int:
     """Print every setting with its default, range and meaning, or the resolved config as TOML."""
     from pursuit.config import describe, to_dict
@@ -35,6 +52,7 @@ def cmd_config(args) -> int:
 def cmd_render(args) -> int:
     from pursuit.reports.views import render_views
 
+    _import_pybullet_quietly()
     report = {}
     backends = ["pybullet", "mujoco"] if args.backend == "both" else [args.backend]
     for backend in backends:
@@ -53,6 +71,7 @@ def cmd_render(args) -> int:
 def cmd_bench(args) -> int:
     from pursuit.bench import run_bench
 
+    _import_pybullet_quietly()
     backends = ["pybullet", "mujoco"] if args.backend == "all" else [args.backend]
     archs = tuple(a.replace("-", "_") for a in args.architectures.split(","))
     report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")))
