@@ -50,10 +50,10 @@ def _ref_update(cfg, st, x, proj, post):
 
 @pytest.mark.parametrize("k", [2, 3])
 @pytest.mark.parametrize("step0", [0, 20_000])  # σ_h ≈ 2.3 (dense h) and ≈ 0.3 (h underflows far from winners)
-@pytest.mark.parametrize("rule", ["per_node", "patch_sum"])
-def test_update_matches_previous_implementation(k, step0, rule):
+@pytest.mark.parametrize(("rule", "winner"), [("per_node", "hard"), ("patch_sum", "hard"), ("patch_mean", "soft")])
+def test_update_matches_previous_implementation(k, step0, rule, winner):
     gen = torch.Generator().manual_seed(3)
-    cfg = gs.GassomConfig(n_nodes=36, dim=40, k=k, lr0=0.04, lr_min=0.01, step_rule=rule, prior="uniform",
+    cfg = gs.GassomConfig(n_nodes=36, dim=40, k=k, lr0=0.04, lr_min=0.01, step_rule=rule, winner=winner, prior="uniform",
                           sigma_h0=2.0, sigma_h_min=0.3, sigma_h_tau=1000.0)
     st = gs.init_state(cfg, n_scales=2, gen=gen)
     st = replace(st, step=torch.tensor(step0))
@@ -78,3 +78,45 @@ def test_prepare_input_matches_previous_implementation():
     yw = s2._apply(r, st.whitener)
     ref = yw / yw.norm(dim=-1, keepdim=True).clamp_min(1e-8)
     assert torch.equal(s2.prepare_input(st, r, whitened=True), ref)
+
+
+def _ref_transition_step(cfg, st, prev, post):
+    b, s, p, n = post.shape
+    a = st.log_trans.exp()
+    g0, g1 = prev.transpose(0, 1).reshape(s, b * p, n), post.transpose(0, 1).reshape(s, b * p, n)
+    ratio = g1 / torch.bmm(g0, a).clamp_min(1e-30)
+    xi = a * torch.bmm(g0.transpose(1, 2), ratio) / (b * p)
+    stats = (1.0 - cfg.trans_lr) * st.trans_stats + cfg.trans_lr * xi
+    a_new = stats + 1e-8 / n
+    return (a_new / a_new.sum(-1, keepdim=True)).log(), stats
+
+
+def test_transition_step_and_filter_match_previous_implementation():
+    gen = torch.Generator().manual_seed(5)
+    cfg = gs.GassomConfig(n_nodes=16, dim=10, prior="learned", trans_lr=0.1)
+    st = gs.init_state(cfg, n_scales=2, gen=gen)
+    prev = torch.softmax(torch.randn(2, 2, 5, 16, generator=gen), -1)
+    q = torch.rand(2, 2, 5, 16, generator=gen)
+    pri = torch.bmm(prev.transpose(0, 1).reshape(2, 10, 16), st.log_trans.exp()).clamp_min(1e-30).log()
+    ref_post = torch.softmax(gs.beta(cfg) * q + pri.view(2, 2, 5, 16).transpose(0, 1), dim=-1)
+    post = gs.filter(cfg, st, q, prev)
+    assert torch.equal(post, ref_post)
+    log_trans, stats = gs._transition_step(cfg, st, prev, post)
+    ref_lt, ref_stats = _ref_transition_step(cfg, st, prev, post)
+    assert torch.equal(stats, ref_stats) and torch.equal(log_trans, ref_lt)
+
+
+def test_win_counts_match_one_hot():
+    gen = torch.Generator().manual_seed(6)
+    st = s2.init_stage2(s2.Stage2Config(n_nodes=9), n_scales=2, dim=12, batch=3, gen=gen, n_patches=4)
+    post = torch.softmax(torch.randn(3, 2, 4, 9, generator=gen), -1)
+    _, _, wins = s2._diagnostics(st, post)
+    assert torch.equal(wins, torch.nn.functional.one_hot(post.argmax(-1), 9).sum(dim=(0, 2)))
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_orthonormalise_matches_previous_implementation(k):
+    b = torch.randn(2, 8, 30, k, generator=torch.Generator().manual_seed(7))  # far from orthonormal: two sweeps
+    assert (gs.orthonormalise(b) - _ref_orthonormalise(b)).abs().max() <= 1e-5
+    near = _ref_orthonormalise(b) + 1e-3 * b  # one sweep
+    assert (gs.orthonormalise(near) - _ref_orthonormalise(near)).abs().max() <= 1e-6

@@ -106,13 +106,15 @@ def lattice(n_nodes: int, device: str | torch.device = "cpu") -> Tensor:
 
 def lattice_dist2(n_nodes: int, device: str | torch.device = "cpu") -> Tensor:
     """Squared lattice distances (N,N) float32 between all node pairs (cached; treat as read-only)."""
-    return _lattice_dist2(n_nodes, str(torch.device(device)))
+    return _lattice_dist2(n_nodes, str(torch.device(device)))[0]
 
 
 @functools.lru_cache(maxsize=16)
-def _lattice_dist2(n_nodes: int, device: str) -> Tensor:
+def _lattice_dist2(n_nodes: int, device: str) -> tuple[Tensor, Tensor, Tensor]:
+    """Squared distances (N,N) float32, the same as int64 indexes, and the float32 values 0..max they index."""
     pos = lattice(n_nodes, device)
-    return (pos[:, None, :] - pos[None, :, :]).pow(2).sum(-1)
+    d2 = (pos[:, None, :] - pos[None, :, :]).pow(2).sum(-1)
+    return d2, d2.to(torch.int64), torch.arange(int(d2.max()) + 1, device=device, dtype=torch.float32)
 
 
 def fixed_transition(cfg: GassomConfig, device: str | torch.device = "cpu") -> Tensor:
@@ -148,6 +150,13 @@ def _chol_qr_rows(rows: Tensor) -> tuple[Tensor, bool]:
     far = bool((gram - eye).abs().amax() > 0.05) if gram.numel() else False
     # a tiny jitter keeps Cholesky defined for (near-)degenerate columns; normal inputs are unaffected
     jitter = 1e-12 + 1e-7 * gram.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None]
+    if k == 2:  # closed-form L⁻¹ (batched LAPACK costs more than the arithmetic for 2 x 2 blocks)
+        g = gram + jitter * eye
+        l00 = g[..., 0, 0].sqrt()
+        l10 = g[..., 1, 0] / l00
+        i00, i11 = l00.reciprocal(), (g[..., 1, 1] - l10 * l10).clamp_min(1e-30).rsqrt()
+        inv = torch.stack([i00, torch.zeros_like(i00), -l10 * i00 * i11, i11], dim=-1).unflatten(-1, (2, 2))
+        return inv @ rows, far
     chol, _ = torch.linalg.cholesky_ex(gram + jitter * eye)
     inv = torch.linalg.solve_triangular(chol, eye.expand_as(gram), upper=False)
     return inv @ rows, far
@@ -209,17 +218,10 @@ def project(state: GassomState, x: Tensor) -> Tensor:
 
 
 def energy(proj: Tensor) -> Tensor:
-    """Squared projection lengths q = ‖p‖² (the complex-cell energy, Eq. 5's summand): (...,N,K) -> (...,N).
-
-    For K = 2 the two squares are added directly (same float32 result; a strided size-2 reduction is ~4x slower)."""
-    if proj.shape[-1] == 2:
+    """Squared projection lengths q = ‖p‖² (the complex-cell energy, Eq. 5's summand): (...,N,K) -> (...,N)."""
+    if proj.shape[-1] == 2:  # same float32 result; a strided size-2 reduction is ~4x slower
         return proj[..., 0].square().add_(proj[..., 1].square())
     return proj.pow(2).sum(-1)
-
-
-def _norm_k(proj: Tensor) -> Tensor:
-    """‖p‖ over the last (K) axis: (...,N,K) -> (...,N); explicit for K = 2 (see :func:`energy`)."""
-    return energy(proj).sqrt_() if proj.shape[-1] == 2 else proj.norm(dim=-1)
 
 
 def beta(cfg: GassomConfig) -> float:
@@ -236,7 +238,7 @@ def _log_prior(cfg: GassomConfig, state: GassomState, belief: Tensor | None) -> 
     b, s, p, n = belief.shape
     g = belief.transpose(0, 1).reshape(s, b * p, n)
     pri = torch.bmm(g, state.log_trans.exp())  # (S,BP,N): prediction through Aᵀ
-    return pri.clamp_min(1e-30).log().view(s, b, p, n).transpose(0, 1)
+    return pri.clamp_min_(1e-30).log_().view(s, b, p, n).transpose(0, 1)  # in place on the fresh product
 
 
 def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor | None) -> Tensor:  # noqa: A001
@@ -256,7 +258,7 @@ def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor
     logit = beta(cfg) * energy
     log_pri = _log_prior(cfg, state, belief)
     if log_pri is not None:
-        logit = logit + log_pri
+        logit = logit.add_(log_pri)  # logit is a fresh tensor
     return torch.softmax(logit, dim=-1)
 
 
@@ -273,13 +275,14 @@ def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
 def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tensor:
     """Per-sample node weights h (B,S,P,N) from posteriors (B,S,P,N): un-normalised lattice Gaussian, 1 at the
     winner (GASSOM code convention, §3.4); hard: h = G[argmax γ̂] (eq. 2.33), soft: h = γ̂ G (eq. 2.34)."""
-    arg = -lattice_dist2(cfg.n_nodes, posterior.device) / (2.0 * sigma_h**2)
-    # weights below e^-60 ≈ 1e-26 are set to 0: their contributions are ~1e-18 ulp of a basis entry, and letting
-    # them run into float32 denormals (σ_h ≈ 0.3 late in learning) makes exp and the update's passes ~2x slower
-    g = torch.exp(arg.clamp_min(_LOG_TINY)).masked_fill_(arg < _LOG_TINY, 0.0)  # (N,N), symmetric
+    _, idx, d2 = _lattice_dist2(cfg.n_nodes, str(posterior.device))  # one exp per distinct squared distance
+    arg = -d2 / (2.0 * sigma_h**2)
+    # weights < e^-60 become 0 (~1e-18 ulp of a basis entry): float32 denormals (σ_h ≈ 0.3) slow every later pass
+    table = torch.exp(arg.clamp_min(_LOG_TINY)).masked_fill_(arg < _LOG_TINY, 0.0)
     if cfg.winner == "soft":
-        return posterior @ g
-    return g[posterior.argmax(-1)]
+        return posterior @ table.take(idx)  # G (N,N), symmetric
+    win = posterior.argmax(-1)  # (B,S,P)
+    return table.take(idx.index_select(0, win.flatten())).view(*win.shape, -1)  # G[c] row per sample
 
 
 def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Tensor, lr: Tensor) -> Tensor:
@@ -293,7 +296,7 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
     n, k = proj.shape[-2:]
     pc = proj.transpose(0, 1).reshape(s, b * p, n, k)  # (S,BP,N,K)
     hs = h.transpose(0, 1).reshape(s, b * p, n)
-    w = hs / (_norm_k(pc) + _EPS)  # (S,BP,N)
+    w = hs / ((energy(pc).sqrt_() if k == 2 else pc.norm(dim=-1)) + _EPS)  # (S,BP,N)
     if cfg.step_rule == "patch_mean":
         w = w / (b * p)
     elif cfg.step_rule == "per_node":  # TUNING §9.4 (2): move each node towards the mean of its own samples
@@ -301,8 +304,8 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
     wc = (lr * w)[..., None] * pc  # (S,BP,N,K), λ folded in
     xs = x.transpose(0, 1).reshape(s, b * p, d)
     xp = torch.bmm(wc.reshape(s, b * p, n * k).transpose(1, 2), xs).view(s * n, k, d)  # λ Σ W p xᵀ
-    # λ M_i = Σ_b wc pcᵀ as one batched (K x BP)(BP x K) product per (s, n)
-    m = torch.bmm(wc.permute(0, 2, 3, 1).reshape(s * n, k, b * p), pc.permute(0, 2, 1, 3).reshape(s * n, b * p, k))
+    m = torch.bmm(  # λ M_i, one (K x BP)(BP x K) product per (s, n)
+        wc.permute(0, 2, 3, 1).reshape(s * n, k, b * p), pc.permute(0, 2, 1, 3).reshape(s * n, b * p, k))
     eye = torch.eye(k, dtype=x.dtype, device=x.device)
     rows = bases.transpose(-1, -2).reshape(s * n, k, d)
     new_rows = xp.baddbmm_(eye - m, rows)  # (I − λM) Bᵀ + λ Σ W p xᵀ, in place (xp is ours): no 4 MB copy
@@ -320,12 +323,13 @@ def _transition_step(
     a = state.log_trans.exp()
     g0 = prev.transpose(0, 1).reshape(s, b * p, n)
     g1 = post.transpose(0, 1).reshape(s, b * p, n)
-    ratio = g1 / torch.bmm(g0, a).clamp_min(1e-30)  # (S,BP,N)
-    xi = a * torch.bmm(g0.transpose(1, 2), ratio) / (b * p)  # (S,N,N), sums to 1 per scale
-    stats = (1.0 - cfg.trans_lr) * state.trans_stats + cfg.trans_lr * xi
+    pri = torch.bmm(g0, a).clamp_min_(1e-30)
+    ratio = torch.div(g1, pri, out=pri)  # (S,BP,N); in place on our own temporaries, same arithmetic as before
+    xi = torch.bmm(g0.transpose(1, 2), ratio).mul_(a).div_(b * p)  # (S,N,N), sums to 1 per scale
+    stats = xi.mul_(cfg.trans_lr).add_((1.0 - cfg.trans_lr) * state.trans_stats)
     a_new = stats + 1e-8 / n
-    a_new = a_new / a_new.sum(-1, keepdim=True)
-    return a_new.log(), stats
+    a_new = a_new.div_(a_new.sum(-1, keepdim=True))
+    return a_new.log_(), stats
 
 
 def update(

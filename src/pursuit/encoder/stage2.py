@@ -186,7 +186,9 @@ def _diagnostics(st: Stage2State, post: Tensor) -> tuple[Tensor, Tensor, Tensor]
     keep = (~st.fresh).to(post.dtype)[:, None, None]
     switched = (win != st.belief.argmax(-1)).to(post.dtype) * keep
     switch = switched.sum(dim=(0, 2)) / (keep.sum() * post.shape[2]).clamp_min(1.0)
-    wins = torch.nn.functional.one_hot(win, post.shape[-1]).sum(dim=(0, 2))
+    s, m = post.shape[1], post.shape[-1]
+    idx = win.transpose(0, 1).reshape(s, -1)  # (S,BP) winners; counted without a (B,S,P,M) one-hot
+    wins = torch.zeros(s, m, dtype=torch.int64, device=post.device).scatter_add_(1, idx, torch.ones_like(idx))
     return entropy, switch, wins
 
 
