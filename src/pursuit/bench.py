@@ -72,7 +72,22 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
                              for a in architectures}
     if "training" in parts:
         report["training"] = {b: _guard(bench_training, b, max(20, n_steps // 2)) for b in backends}
+        _add_limits(report)
     return report
+
+
+def _add_limits(report: dict) -> None:
+    """The ratio of each training iteration to its limit: the predictive encoder's arithmetic at the measured
+    matmul rate plus the backend's render time."""
+    from pursuit.encoder.pathway import EncoderConfig, encoder_flops
+
+    gflops = report["machine"]["matmul_encoder_shape_gflops"]
+    arithmetic_ms = encoder_flops(EncoderConfig()) / 1e9 / gflops * 1e3
+    for backend, row in report["training"].items():
+        render = report.get("world", {}).get(backend, {}).get("render_window_ms")
+        if "iteration_ms" in row and render is not None:
+            row["limit_ms"] = arithmetic_ms + render
+            row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
 
 
 def _guard(fn, backend: str, n: int) -> dict:

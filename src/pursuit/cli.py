@@ -72,6 +72,9 @@ def cmd_bench(args) -> int:
     from pursuit.bench import run_bench
 
     _import_pybullet_quietly()
+    import torch
+
+    torch.set_num_threads(args.threads)
     backends = ["pybullet", "mujoco"] if args.backend == "all" else [args.backend]
     archs = tuple(a.replace("-", "_") for a in args.architectures.split(","))
     report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")))
@@ -201,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="timings per component and this machine's matmul throughput")
     p.add_argument("--backend", choices=["auto", "pybullet", "mujoco", "all"], default="all")
     p.add_argument("--steps", type=int, default=200, help="timed steps per measurement (median reported)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (time on an otherwise idle machine)")
     p.add_argument("--parts", default="world,encoder,training", help="comma-separated: world, encoder, training")
     p.add_argument("--architectures", default="predictive,no-prediction,sparse-coding",
                    help="encoder architectures to time")
