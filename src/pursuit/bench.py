@@ -64,7 +64,12 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
     """
     report: dict = {"machine": matmul_gflops()}
     if "world" in parts:
+        from pursuit.world.scene import WorldConfig, babbling_target_velocity_sd
+
         report["world"] = {b: _guard(bench_world, b, n_steps) for b in backends}
+        sd = babbling_target_velocity_sd(WorldConfig())
+        report["babbling_target_velocity_sd_deg"] = {"pan": float(sd[0]), "tilt": float(sd[1]),
+                                                     "paper_pan": 0.7337, "paper_tilt": 0.6387}
     if "encoder" in parts:
         from pursuit.encoder.pathway import EncoderConfig, bench_encoder
 

@@ -86,6 +86,10 @@ def _format_bench(report: dict) -> str:
     m = report["machine"]
     lines = [f"matmul float32: {m['matmul_square_gflops']:.1f} GFLOP/s square, "
              f"{m['matmul_encoder_shape_gflops']:.1f} GFLOP/s at the encoder's shape ({m['torch_threads']} threads)"]
+    if "babbling_target_velocity_sd_deg" in report:
+        sd = report["babbling_target_velocity_sd_deg"]
+        lines.append(f"babbling target eye velocity SD: pan {sd['pan']:.3f}, tilt {sd['tilt']:.3f} deg/sample "
+                     f"(paper {sd['paper_pan']}, {sd['paper_tilt']})")
     for section in ("world", "encoder", "training"):
         for name, row in report.get(section, {}).items():
             if "error" in row:
