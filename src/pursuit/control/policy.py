@@ -18,10 +18,9 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
+from pursuit.world.eye import N_ACTIONS  # the 11 eye accelerations of Eq. 7 (world.eye.ACTIONS_DEG)
 
 N_AXES = 2  # pan, tilt
-N_ACTIONS = 11
-ACTIONS_DEG = (-1.6, -0.8, -0.4, -0.2, -0.1, 0.0, 0.1, 0.2, 0.4, 0.8, 1.6)  # Eq. 7, deg/sample^2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -152,7 +151,7 @@ def sample_actions(probs: Tensor, gen: torch.Generator, greedy: bool = False) ->
         probs: (B, 2, 11).
 
     Returns:
-        (B, 2) int64 action indices into :data:`ACTIONS_DEG`.
+        (B, 2) int64 action indices into :data:`pursuit.world.eye.ACTIONS_DEG`.
     """
     if greedy:
         return probs.argmax(dim=-1)
