@@ -90,6 +90,8 @@ def test_preferences_and_dsi_by_hand():
     np.testing.assert_allclose(p["velocity_deg"], [1.0, 0.0])
     np.testing.assert_allclose(p["orientation_deg"], [90.0, 0.0])
     np.testing.assert_allclose(p["dsi"], [0.5, 0.0], atol=1e-12)
+    resp[1, 0, 0, 0] = 2.0 * (1 + 1e-7)  # an aliased copy of node 1's stimulus at v = -1: the slower one wins
+    np.testing.assert_allclose(tu.preferences(resp, cfg)["velocity_deg"], [1.0, 0.0])
     s = tu.summarise(p, cfg)
     assert s["velocity_variance"] == pytest.approx(0.25)
     assert s["orientation_kl"] == pytest.approx(0.0)
@@ -156,3 +158,11 @@ def test_plot_tuning_writes_png_pdf_csv(tmp_path):
     assert all(p.stat().st_size > 0 for p in paths)
     rows = paths[2].read_text().strip().splitlines()
     assert len(rows) == 1 + 4 and rows[0].startswith("node,velocity_deg")
+
+
+def test_unaliased_mask_keeps_shifts_below_half_a_wavelength():
+    cfg = tu.GratingConfig(wavelengths_px=(3.0, 10.0, 20.0), v_max_deg=2.0, v_step_deg=1.0)
+    m = tu.unaliased_mask(cfg, "fine")  # shifts 0, 5, 10 px
+    assert m[2].tolist() == [True, True, True] and m[0].tolist() == m[4].tolist() == [False, False, False]
+    assert m[1].tolist() == [False, False, True]
+    assert tu.unaliased_mask(cfg, "coarse")[0].tolist() == [False, False, True]  # 5 px < 10 px only for 20 px

@@ -49,6 +49,8 @@ class GratingConfig(Validated):
     n_phases: int = param(4, low=1, doc="phases 2πk/n averaged (k = 0..n-1)")
     px_per_deg: tuple[float, float] = param((5.0, 2.5), low=0.0, low_open=True,
                                             doc="fine, coarse: 55 px windows over 11° and 22°")
+    unaliased_only: bool = param(False, doc="drop stimuli moving >= half a wavelength per frame (temporal "
+                                 "aliasing: a 10 px shift of a 5 px grating looks static) from the argmax")
     chunk: int = param(4096, low=1, doc="gratings per batched pass (memory only; results do not depend on it)")
 
     def _check(self) -> None:
@@ -177,15 +179,23 @@ def velocity_variance(v_pref: np.ndarray) -> float:
     return float(np.var(np.asarray(v_pref, dtype=np.float64)))
 
 
-def preferences(resp: Tensor, cfg: GratingConfig) -> dict[str, np.ndarray]:
+def preferences(resp: Tensor, cfg: GratingConfig, tie_rtol: float = 1e-4) -> dict[str, np.ndarray]:
     """Per-node preferences from phase-averaged responses (M, V, O, L) on the symmetric grid of ``cfg``.
+
+    Ties: a shift by a whole number of wavelengths is the same frame pair (e.g. 2 deg/sample = 10 px on the fine
+    scale, for λ = 5 or 10 px, equals v = 0), so responses within ``tie_rtol`` of the maximum count as equal and
+    the smallest |v| among them wins (a plain argmax would pick v = −2, the first grid entry).
 
     Returns (M,) arrays: velocity_deg, orientation_deg, wavelength_px, their grid indices, r_max, r_opposite and
     dsi = (R(v*) − R(−v*)) / (R(v*) + R(−v*)) at the preferred orientation and wavelength.
     """
     m, n_v, n_o, n_l = resp.shape
     flat = resp.reshape(m, -1).double()
-    best = flat.argmax(-1)
+    top = flat.amax(-1, keepdim=True)
+    cand = flat >= top - tie_rtol * top.abs()  # (M, V·O·L)
+    slowness = (n_v - (torch.arange(n_v) - n_v // 2).abs()).double()  # larger for smaller |v|
+    key = slowness[:, None, None].expand(n_v, n_o, n_l).reshape(1, -1)
+    best = torch.where(cand, key, torch.zeros_like(key)).argmax(-1)
     iv, io, il = best // (n_o * n_l), (best // n_l) % n_o, best % n_l
     rows = torch.arange(m)
     r_max = resp[rows, iv, io, il].double()
@@ -220,6 +230,13 @@ def summarise(prefs: dict[str, np.ndarray], cfg: GratingConfig) -> dict[str, flo
     }
 
 
+def unaliased_mask(cfg: GratingConfig, scale: Literal["fine", "coarse"]) -> Tensor:
+    """(V, L) bool: stimuli whose shift per frame is below half a wavelength, |v|·px_per_deg < λ/2 (v = 0 kept)."""
+    shift = torch.as_tensor(np.abs(cfg.velocities_deg) * cfg.px_per_deg[SCALES.index(scale)])
+    lam = torch.as_tensor(np.asarray(cfg.wavelengths_px, dtype=np.float64))
+    return shift[:, None] < lam[None, :] / 2
+
+
 def grating_tuning(run_cfg: Any, learner_state: Any, scale: Literal["fine", "coarse"] = "fine",
                    cfg: GratingConfig = GratingConfig(), responses: Tensor | None = None) -> dict[str, Any]:
     """Stage-2 grating tuning of one scale (paper Fig. 5A,B).
@@ -239,6 +256,8 @@ def grating_tuning(run_cfg: Any, learner_state: Any, scale: Literal["fine", "coa
     if responses is None:
         responses = grating_responses(run_cfg, learner_state, cfg)
     resp = responses[SCALES.index(scale)]
+    if cfg.unaliased_only:
+        resp = resp.masked_fill(~unaliased_mask(cfg, scale)[None, :, None, :], float("-inf"))
     prefs = preferences(resp, cfg)
     enc_cfg = run_cfg.learner.encoder
     return {
@@ -296,6 +315,6 @@ def plot_tuning(result: dict[str, Any], out_png: str | Path) -> list[Path]:
 
 __all__ = [
     "GratingConfig", "grating_frames", "grating_grid", "grating_pairs", "grating_responses", "grating_tuning",
-    "orientation_kl", "plot_tuning", "preferences", "stage2_energy", "still_predictor_input", "summarise",
+    "orientation_kl", "plot_tuning", "preferences", "stage2_energy", "still_predictor_input", "summarise", "unaliased_mask",
     "velocity_variance", "write_preferences_csv",
 ]
