@@ -177,6 +177,25 @@ def _format_eval(out: dict) -> str:
     return "\n".join(lines)
 
 
+def cmd_stage2(args) -> int:
+    from pathlib import Path
+
+    from pursuit.experiments.stage2_health import analyse_checkpoint
+    from pursuit.learn.run import list_eval_checkpoints
+
+    checkpoints = list_eval_checkpoints(args.run)
+    if not checkpoints:
+        raise ConfigError(f"{args.run} holds no evaluation checkpoints (checkpoints/eval_*.pt)")
+    it = args.checkpoint if args.checkpoint is not None else max(checkpoints)
+    if it not in checkpoints:
+        raise ConfigError(f"no checkpoint at iteration {it}; available: {sorted(checkpoints)}")
+    out = args.out or str(Path(args.run) / "stage2")
+    result = analyse_checkpoint(str(checkpoints[it]), out, n_it=args.iterations, act=args.policy)
+    print(json.dumps(result, indent=1, default=str) if args.json else
+          f"stage-2 analysis of iteration {it} written to {out}")
+    return 0
+
+
 def cmd_pretrain(args) -> int:
     from pursuit.encoder.stage1 import pretrain_main
 
@@ -222,6 +241,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--updates", type=int, default=20_000, help="online updates per scale")
     p.add_argument("--json", action="store_true", help="print the diversity report as JSON")
     p.set_defaults(func=cmd_pretrain)
+
+    p = sub.add_parser("stage2", help="stage-2 health and drifting-grating tuning (Fig. 5) of a checkpoint")
+    p.add_argument("run", help="run folder")
+    p.add_argument("--checkpoint", type=int, metavar="ITER", help="iteration (default: the last)")
+    p.add_argument("--out", help="output folder (default RUN/stage2)")
+    p.add_argument("--iterations", type=int, default=1000, help="babbling iterations for the live-node count")
+    p.add_argument("--policy", action="store_true", help="let the policy move the eye (default: eye still)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_stage2)
 
     p = sub.add_parser("train", help="train the model (or --resume a killed run)")
     p.add_argument("--out", help="new run folder")

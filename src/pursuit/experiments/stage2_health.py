@@ -115,3 +115,46 @@ def format_health(health: dict[str, Any], babble: dict[str, Any] | None = None) 
 
 
 __all__ = ["babble_health", "format_health", "stage2_health"]
+
+
+def analyse_checkpoint(path: str, out_dir: str, n_it: int = 1000, act: bool = False, seed: int = 123) -> dict:
+    """Stage-2 health and grating tuning of one evaluation checkpoint (``pursuit stage2``).
+
+    Writes ``tuning_{scale}_itNNNNNNN.{png,pdf,csv}`` and ``stage2_itNNNNNNN.json`` into ``out_dir``.
+    """
+    import json
+    from pathlib import Path
+
+    from pursuit.config import from_dict
+    from pursuit.experiments import tuning
+    from pursuit.learn.checkpoint import load_checkpoint
+    from pursuit.learn.run import load_learner_state
+    from pursuit.settings import RunConfig
+    from pursuit.world.scene import World
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = load_checkpoint(path, kind="evaluation")
+    cfg, learner = from_dict(RunConfig, data["config"]), load_learner_state(data["learner"])
+    tag = f"it{int(data['iteration']):07d}"
+    result: dict = {"iteration": int(data["iteration"]), "health": stage2_health(cfg, learner)}
+    grating = tuning.GratingConfig()
+    responses = tuning.grating_responses(cfg, learner, grating)
+    for scale in ("fine", "coarse"):
+        tuned = tuning.grating_tuning(cfg, learner, scale, grating, responses=responses)
+        tuning.plot_tuning(tuned, out / f"tuning_{scale}_{tag}.png")
+        result[f"tuning_{scale}"] = tuned["summary"]
+    world = World(cfg.world, seed=seed)
+    try:
+        babble = babble_health(world, cfg, learner, n_it=n_it, act=act)
+    finally:
+        world.close()
+    babble.pop("win_counts", None)
+    result["babble"] = babble
+    (out / f"stage2_{tag}.json").write_text(json.dumps(result, indent=1, default=_plain))
+    return result
+
+
+def _plain(value: Any) -> Any:
+    """JSON fallback for tensors and NumPy values."""
+    return value.tolist() if hasattr(value, "tolist") else str(value)
