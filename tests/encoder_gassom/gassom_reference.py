@@ -6,7 +6,6 @@ import math
 
 import torch
 
-from pursuit.encoder import gassom as gs
 
 
 def ref_project(bases, x):

@@ -1,7 +1,6 @@
 """End to end: a short real training run, its exact resumption, and evaluation."""
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
