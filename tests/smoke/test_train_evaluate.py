@@ -76,3 +76,23 @@ def test_resume_rejects_foreign_and_incompatible_checkpoints(tmp_path):
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="truncated or corrupt"):
         train(tmp_path / "r", resume=True, progress=False)
+
+
+def test_divergence_stops_with_a_clear_message_and_keeps_checkpoints(tmp_path, monkeypatch):
+    import pursuit.learn.run as run_mod
+    from pursuit.learn.run import DivergenceError
+
+    real = run_mod.learner_step
+    calls = {"n": 0}
+
+    def poisoned(*args, **kw):
+        decision, st = real(*args, **kw)
+        calls["n"] += 1
+        if calls["n"] == 55:  # after the resume checkpoint at 40
+            decision.td_error[:] = float("nan")
+        return decision, st
+
+    monkeypatch.setattr(run_mod, "learner_step", poisoned)
+    with pytest.raises(DivergenceError, match="iteration 54: TD error became NaN"):
+        train(tmp_path / "r", short_config(), progress=False)
+    assert load_checkpoint(tmp_path / "r" / RESUME_FILE, kind="resume")["iteration"] == 40
