@@ -179,8 +179,7 @@ def train(run_dir: str | Path, cfg: RunConfig | None = None, resume: bool = Fals
                 _report(bar, row)
             if done % tcfg.resume_every_it == 0 or done == tcfg.iterations:
                 save_resume(run_dir, cfg, world, learner, done)
-        if tcfg.iterations % tcfg.eval_every_it == 0 or tcfg.iterations not in list_eval_checkpoints(run_dir):
-            save_eval(run_dir, cfg, learner, tcfg.iterations)
+        save_eval(run_dir, cfg, learner, tcfg.iterations)  # the final state, whatever the checkpoint period
     finally:
         world.close()
         if bar is not None:
