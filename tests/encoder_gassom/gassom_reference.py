@@ -7,7 +7,6 @@ import math
 import torch
 
 
-
 def ref_project(bases, x):
     b, s, p, d = x.shape
     _, n, _, k = bases.shape

@@ -6,13 +6,13 @@ import io
 
 import pytest
 import torch
+from gassom_planted import match, planted_model, principal_angles_deg, sample
+from gassom_reference import ref_filter, ref_project, ref_update
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gassom_planted import match, planted_model, principal_angles_deg, sample
 from pursuit.config import ConfigError, from_dict, to_dict
 from pursuit.encoder import gassom as gs
-from gassom_reference import ref_filter, ref_project, ref_update
 
 
 def _gen(seed: int = 0) -> torch.Generator:

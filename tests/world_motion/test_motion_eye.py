@@ -7,7 +7,14 @@ from hypothesis import strategies as st
 
 from pursuit.config import ConfigError
 from pursuit.world.eye import (
-    ACTIONS_DEG, N_ACTIONS, EyeConfig, EyeState, action_deg, reset_eye, reset_eye_where, step_eye,
+    ACTIONS_DEG,
+    N_ACTIONS,
+    EyeConfig,
+    EyeState,
+    action_deg,
+    reset_eye,
+    reset_eye_where,
+    step_eye,
 )
 
 CFG = EyeConfig()

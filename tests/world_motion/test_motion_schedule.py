@@ -5,7 +5,13 @@ import pytest
 
 from pursuit.config import ConfigError, from_dict, to_dict
 from pursuit.world.schedule import (
-    ARM_REST_DEG, ArmRestConfig, ScheduleConfig, is_reset, is_session_start, reset_index, session_index,
+    ARM_REST_DEG,
+    ArmRestConfig,
+    ScheduleConfig,
+    is_reset,
+    is_session_start,
+    reset_index,
+    session_index,
     session_type,
 )
 

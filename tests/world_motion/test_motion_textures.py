@@ -9,8 +9,19 @@ from PIL import Image
 from pursuit.config import ConfigError
 from pursuit.rng import numpy_stream
 from pursuit.world.textures import (
-    BUNDLED_NAMES, TextureBank, TextureConfig, crop_to_aspect, dead_leaves, leaf_radii, load_bundled,
-    load_dead_leaves, prefilter, prefilter_for_view, texels_per_degree, texels_per_pixel, to_texture,
+    BUNDLED_NAMES,
+    TextureBank,
+    TextureConfig,
+    crop_to_aspect,
+    dead_leaves,
+    leaf_radii,
+    load_bundled,
+    load_dead_leaves,
+    prefilter,
+    prefilter_for_view,
+    texels_per_degree,
+    texels_per_pixel,
+    to_texture,
 )
 
 SMALL = dict(size_px=(96, 64), min_side_px=16)

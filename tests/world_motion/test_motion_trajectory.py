@@ -8,7 +8,13 @@ from hypothesis import strategies as st
 from pursuit.config import ConfigError, from_dict, to_dict
 from pursuit.rng import numpy_stream
 from pursuit.world.trajectory import (
-    BabbleConfig, Babbler, BatchBabbler, babble_trajectory, mstraj, quintic, segment_samples,
+    BabbleConfig,
+    Babbler,
+    BatchBabbler,
+    babble_trajectory,
+    mstraj,
+    quintic,
+    segment_samples,
 )
 
 DT = 0.04

@@ -9,6 +9,7 @@ from pursuit.world.kinematics import Kinematics
 from pursuit.world.render import MujocoUnavailable, RenderConfig, require_mujoco_gl
 from pursuit.world.robot import RobotConfig, build_robot_model
 
+
 def pytest_collection_modifyitems(config, items):
     """Tests that use the MuJoCo renderer carry the ``mujoco`` marker (deselect with -m 'not mujoco')."""
     for item in items:

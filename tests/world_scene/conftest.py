@@ -1,7 +1,7 @@
 import pytest
 
-from pursuit.world.schedule import ScheduleConfig
 from pursuit.world.scene import World, WorldConfig
+from pursuit.world.schedule import ScheduleConfig
 from pursuit.world.textures import TextureConfig
 
 

@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
-from pursuit.control.policy import ActorConfig, ActorLayout, N_AXES, init_actor
+from pursuit.control.policy import N_AXES, ActorConfig, ActorLayout, init_actor
 
 
 @dataclass(frozen=True, kw_only=True)

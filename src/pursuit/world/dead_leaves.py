@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+
 def leaf_radii(rng: np.random.Generator, n: int, r_min: float, r_max: float) -> np.ndarray:
     """(n,) radii with pdf ∝ r^-3 on [r_min, r_max] (inverse CDF), texels."""
     lo, hi = r_min**-2, r_max**-2
