@@ -24,17 +24,14 @@ def median_ms(fn: Callable[[], object], n: int, warmup: int = 3) -> float:
 
 
 def matmul_gflops(size: int = 1024, n: int = 20) -> dict[str, float]:
-    """Measured float32 matmul throughput (GFLOP/s) with torch's current thread count.
+    """Measured float32 matmul throughput (GFLOP/s) with torch's current thread count: square ``size``x``size``,
+    and the encoder's dominant shape (the same probe ``bench_encoder`` divides by)."""
+    from pursuit.encoder.pathway import matmul_gflops as encoder_shape_gflops
 
-    Two shapes: square ``size``x``size``, and the encoder's typical [100x1024]·[1024x512] (stage 2, one scale).
-    """
-    out = {}
-    for name, (m, k, p) in {"square": (size, size, size), "encoder_shape": (100, 1024, 512)}.items():
-        a, b = torch.randn(m, k), torch.randn(k, p)
-        ms = median_ms(lambda: a @ b, n)
-        out[f"matmul_{name}_gflops"] = 2 * m * k * p / (ms * 1e-3) / 1e9
-    out["torch_threads"] = torch.get_num_threads()
-    return out
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    square = 2 * size**3 / (median_ms(lambda: a @ b, n) * 1e-3) / 1e9
+    return {"matmul_square_gflops": square, "matmul_encoder_shape_gflops": encoder_shape_gflops(n_iter=n),
+            "torch_threads": torch.get_num_threads()}
 
 
 def bench_world(backend: str, n_steps: int = 100, seed: int = 0) -> dict[str, float]:

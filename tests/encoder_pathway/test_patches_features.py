@@ -1,9 +1,11 @@
 """Patches (ALGORITHMS §2), pyramid reduce (§1), phi_v (Eq. 5-6), reward (Eq. 11-12) and the guarded z-score."""
 
+import numpy as np
 import torch
 
 from pursuit.encoder import features as feat
-from pursuit.encoder.patches import extract_patches, pyramid_reduce
+from pursuit.encoder.patches import extract_patches
+from pursuit.senses.fovea import pyramid_reduce
 
 
 def _gen(seed: int = 0) -> torch.Generator:
@@ -27,10 +29,12 @@ def test_blank_patches_stay_near_zero():
 
 
 def test_pyramid_reduce_shape_and_constant():
-    img = torch.full((3, 110, 110), 0.25)
+    img = np.full((3, 110, 110), 0.25, np.float32)
     out = pyramid_reduce(img)
-    assert out.shape == (3, 55, 55)
-    assert torch.allclose(out, torch.full_like(out, 0.25), atol=1e-6)
+    assert out.shape == (3, 55, 55) and out.dtype == np.float32
+    assert np.allclose(out, 0.25, atol=1e-6)
+    stripes = np.tile(np.array([0.0, 1.0], np.float32), 55)[None].repeat(110, 0)  # Nyquist: must be blurred away
+    assert np.ptp(pyramid_reduce(stripes)[:, 2:-2]) < 1e-6
 
 
 def test_reward_zero_static_negative_moving():

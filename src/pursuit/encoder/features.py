@@ -49,11 +49,6 @@ def reward(p1: Tensor, p1_prev: Tensor) -> Tensor:
     return -0.5 * e.sum(dim=-1)
 
 
-def proprio_vector(theta_a: Tensor, dtheta_a: Tensor, ddtheta_a: Tensor, theta_e: Tensor, dtheta_e: Tensor) -> Tensor:
-    """Raw proprioceptive vector (B, 16) from arm (B, 4) and eye (B, 2) positions and differences (deg, deg/sample)."""
-    return torch.cat([theta_a, dtheta_a, ddtheta_a, theta_e, dtheta_e], dim=-1)
-
-
 @dataclass(frozen=True, kw_only=True)
 class NormConfig(Validated):
     """Guarded running z-score (TUNING §6 item 2), used for phi_p (and usable for phi_v)."""
@@ -126,5 +121,5 @@ def freeze(st: NormState) -> NormState:
 
 __all__ = [
     "NormConfig", "NormState", "PREDICTOR_INPUT_IDX", "PROPRIO_DIM", "freeze", "init_norm", "normalise",
-    "proprio_features", "proprio_vector", "reward", "update_norm", "visual_features",
+    "proprio_features", "reward", "update_norm", "visual_features",
 ]

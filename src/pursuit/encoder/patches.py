@@ -7,7 +7,6 @@ column ``b``), and pixels inside a patch are flattened row-major (``d = 10*row +
 
 from __future__ import annotations
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor
 
@@ -20,9 +19,6 @@ PATCH_DIM = PATCH_PX * PATCH_PX  # 100
 # eps of the unit-norm step: real texture patches have norms >> 1e-4 (pixel values O(0.1-1)), while the float32
 # round-off of a constant patch after mean removal is ~1e-6, so a blank patch stays ~0 instead of becoming noise.
 NORM_EPS = 1e-4
-
-_BINOMIAL5 = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
-
 
 def normalise_patches(x: Tensor, eps: float = NORM_EPS) -> Tensor:
     """Zero-mean, unit-norm rows (ALGORITHMS §2): ``x <- x - mean(x); x <- x / max(||x||, eps)``.
@@ -57,25 +53,4 @@ def extract_patches(windows: Tensor, eps: float = NORM_EPS) -> Tensor:
     return normalise_patches(x, eps)
 
 
-def pyramid_reduce(img: Tensor) -> Tensor:
-    """One Gaussian-pyramid "reduce" step: 5-tap binomial blur, then keep every 2nd pixel (ALGORITHMS §1).
-
-    Used for the coarse scale: the central 110x110 px (0.2 deg/px) become 55x55 px at 0.4 deg/px. The blur avoids
-    the aliasing a plain decimation would add. Borders are reflected.
-
-    Args:
-        img: (..., H, W) float32 image(s), H and W even (e.g. (B, 110, 110)).
-
-    Returns:
-        (..., H/2, W/2) float32.
-    """
-    *lead, h, w = img.shape
-    x = img.reshape(-1, 1, h, w)
-    k = _BINOMIAL5.to(device=img.device, dtype=img.dtype)
-    x = F.pad(x, (2, 2, 2, 2), mode="reflect")
-    x = F.conv2d(x, k.view(1, 1, 1, 5))  # separable: rows, then columns
-    x = F.conv2d(x, k.view(1, 1, 5, 1))
-    return x[..., ::2, ::2].reshape(*lead, h // 2, w // 2)
-
-
-__all__ = ["N_PATCHES", "PATCH_DIM", "extract_patches", "normalise_patches", "pyramid_reduce"]
+__all__ = ["N_PATCHES", "PATCH_DIM", "extract_patches", "normalise_patches"]

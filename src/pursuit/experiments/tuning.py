@@ -33,6 +33,7 @@ from pursuit.encoder import gassom as gs
 from pursuit.encoder import pathway
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.patches import PATCH_PX, normalise_patches
+from pursuit.senses.proprio import proprioception, start_readings
 
 SCALES = ("fine", "coarse")
 
@@ -117,10 +118,8 @@ def grating_pairs(cfg: GratingConfig) -> tuple[Tensor, Tensor]:
 # ------------------------------------------------------------------------------------------------ responses
 def still_predictor_input(run_cfg: Any, learner: Any) -> Tensor:
     """u (1, 12): the learner's frozen normalisation of a still arm at home and a still eye at its home."""
-    arm = torch.tensor(run_cfg.world.robot.home_arm_deg, dtype=torch.float32)
-    eye = torch.tensor(run_cfg.world.eye.home_deg, dtype=torch.float32)
-    z4, z2 = torch.zeros(4), torch.zeros(2)
-    raw = feat.proprio_vector(arm[None], z4[None], z4[None], eye[None], z2[None])  # (1,16)
+    readings = start_readings(np.asarray(run_cfg.world.robot.home_arm_deg), np.asarray(run_cfg.world.eye.home_deg))
+    raw = torch.from_numpy(proprioception(readings))[None]  # (1,16): positions at home, all differences 0
     ncfg = replace(run_cfg.learner.proprio_norm, learn=False)
     return feat.normalise(ncfg, learner.proprio_norm, raw)[:, list(feat.PREDICTOR_INPUT_IDX)]
 
