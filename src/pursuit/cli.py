@@ -206,6 +206,18 @@ def cmd_pretrain(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    from pursuit.experiments.reproduce import reproduce
+    from pursuit.experiments.study import study_config
+
+    _import_pybullet_quietly()
+    study = study_config(args.scale, args.overrides)
+    result = reproduce(args.out, study, backend=args.backend, workers=args.workers, address=args.address,
+                       train_only=args.train_only)
+    print(f"study trained in {result}" if args.train_only else f"report written: {result}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pursuit", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -260,6 +272,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int)
     p.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("reproduce", help="the whole study: train the grid, analyse, draw every figure, report")
+    p.add_argument("--out", required=True, help="study folder (runs are cached there; a rerun resumes)")
+    p.add_argument("--scale", choices=["smoke", "medium", "paper"], default="paper",
+                   help="smoke: every code path in minutes; medium: ~1 h on 2 cores; paper: the paper's protocol")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray instance)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a study setting, e.g. --set trials=2 or --set final.length_it=500")
+    p.add_argument("--train-only", action="store_true", help="train the grid; analyse and report later")
+    p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("evaluate", help="tracking RMSE of a run's checkpoints (no learning)")
     p.add_argument("run", help="run folder")

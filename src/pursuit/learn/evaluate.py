@@ -92,6 +92,13 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
             "gaze_on_palm": np.asarray(gaze)}
 
 
+def still_eye_rmse(world: World, case: TestCase) -> float:
+    """RMSE of an eye that never moves on ``case``: the target velocity's RMS, from kinematics alone (it is what
+    :func:`run_case` with ``still_eye=True`` measures, without rendering)."""
+    target = world.kin.gaze_angles_to_point(world.kin.palm_center(np.asarray(case.arm_deg, float)))
+    return float(np.sqrt(np.mean(np.diff(target, axis=0) ** 2)))
+
+
 def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ecfg: EvalConfig,
                      modes: tuple[str, ...] = ("sampled", "greedy"), progress=None) -> dict:
     """RMSE per condition and action-selection mode, mean and per trajectory."""

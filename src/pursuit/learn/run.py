@@ -126,10 +126,11 @@ def save_eval(run_dir: Path, cfg: RunConfig, learner: LearnerState, iteration: i
 
 # ------------------------------------------------------------------------------------------------- train
 def train(run_dir: str | Path, cfg: RunConfig | None = None, resume: bool = False, progress: bool = True,
-          stop_at: int | None = None) -> Path:
+          stop_at: int | None = None, on_window=None) -> Path:
     """Train (or continue) the run in ``run_dir``; returns the folder.
 
     ``stop_at`` stops before that iteration without any tidying up, as a killed process would (for tests).
+    ``on_window(iteration)`` is called after each metrics window (progress displays).
 
     Raises:
         DivergenceError: a NaN or divergence; the last resume and evaluation checkpoints stay intact.
@@ -177,6 +178,8 @@ def train(run_dir: str | Path, cfg: RunConfig | None = None, resume: bool = Fals
                 window.clear()
                 t_window = time.perf_counter()
                 _report(bar, row)
+                if on_window is not None:
+                    on_window(done)
             if done % tcfg.resume_every_it == 0 or done == tcfg.iterations:
                 save_resume(run_dir, cfg, world, learner, done)
         save_eval(run_dir, cfg, learner, tcfg.iterations)  # the final state, whatever the checkpoint period

@@ -1,0 +1,84 @@
+"""Experiments layer, the whole study in one call: train the grid, analyse every run, draw every figure and
+write the report (``pursuit reproduce``).
+
+Layout of ``out``::
+
+    study.toml              the resolved StudyConfig (a second call with other settings is refused)
+    runs/<arch>-t<k>-<hash>/ one training run each (config.toml, metrics.jsonl, checkpoints/, analysis/)
+    figures/                PNG + PDF + CSV per figure
+    report.md, report.html  every figure and the claims table
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+from pursuit.config import ConfigError, load_toml, save_toml, to_dict
+from pursuit.experiments import backends
+from pursuit.experiments.study import StudyConfig, grid, read_status, run_folder, run_pipeline
+
+log = logging.getLogger(__name__)
+
+
+def prepare_study(out: str | Path, study: StudyConfig) -> Path:
+    """Create ``out`` or check that it holds the same study (its runs are cached there)."""
+    out = Path(out)
+    path = out / "study.toml"
+    if path.exists():
+        existing = load_toml(StudyConfig, path)
+        if to_dict(existing) != to_dict(study):
+            changed = sorted(k for k, v in to_dict(study).items() if to_dict(existing).get(k) != v)
+            raise ConfigError(f"{out} holds a study with other settings (differs in: {', '.join(changed)}); "
+                              f"use another --out folder or the same --scale and --set values")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        save_toml(study, path)
+    return out
+
+
+class Progress:
+    """One line per change (and a heartbeat): done / running (with the stage and iteration) / queued."""
+
+    def __init__(self, out: Path, names: dict[str, Path], stream=sys.stderr, heartbeat_s: float = 60.0):
+        self.out, self.names, self.stream, self.heartbeat_s = out, names, stream, heartbeat_s
+        self.last_line, self.last_time, self.t0 = "", 0.0, time.monotonic()
+
+    def __call__(self, state: dict) -> None:
+        running = []
+        for name in state["running"]:
+            st = read_status(self.names[name])
+            where = st.get("stage", "starting")
+            if "iteration" in st:
+                where += f" {st['iteration'] / 1000:g}k/{st['of'] / 1000:g}k"
+            running.append(f"{name} ({where})")
+        line = (f"[study] done {len(state['done'])}/{len(self.names)} | running: {', '.join(running) or '-'} | "
+                f"queued: {len(state['queued'])}")
+        now = time.monotonic()
+        if line != self.last_line or now - self.last_time > self.heartbeat_s:
+            print(f"{(now - self.t0) / 60:6.1f} min {line}", file=self.stream, flush=True)
+            self.last_line, self.last_time = line, now
+
+
+def reproduce(out: str | Path, study: StudyConfig, backend: str = "local", workers: int = 2,
+              address: str | None = None, train_only: bool = False, figures: bool = True) -> Path:
+    """Run the study in ``out`` (see the module doc); returns the report's path (or ``out`` with train_only)."""
+    out = prepare_study(out, study)
+    specs = grid(study)
+    dirs = {spec.run_id: run_folder(out, spec) for spec in specs}
+    study_dict = to_dict(study)
+    jobs = [(spec.run_id, (str(dirs[spec.run_id]), to_dict(spec.config), study_dict, train_only)) for spec in specs]
+    progress = Progress(out, dirs)
+    if backend == "local":
+        backends.run_local(run_pipeline, jobs, workers, progress)
+    elif backend == "ray":
+        backends.run_ray(run_pipeline, jobs, workers, progress, address=address)
+    else:
+        raise ConfigError(f"unknown backend {backend!r}; choose local or ray")
+    if train_only:
+        return out
+    from pursuit.reports.study_report import write_report
+
+    return write_report(out, study, specs, figures=figures)

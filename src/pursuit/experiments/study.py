@@ -1,0 +1,188 @@
+"""Experiments layer, the study: the grid of training runs behind the paper's figures (three architectures of
+Fig. 11 × independent training trials), each run cached in a folder named by a hash of its resolved config, and
+the per-run analyses that the figures read.
+
+A run's pipeline (:func:`run_pipeline`) is: train (or resume a killed run, or skip a finished one), then each
+analysis of :mod:`pursuit.experiments.analyses` that has no artifact yet. Every step is idempotent, so an
+interrupted study continues where it stopped and a finished one costs nothing to re-run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pursuit.config import ConfigError, Validated, apply_overrides, param, to_dict
+from pursuit.experiments.tuning import GratingConfig
+from pursuit.learn.evaluate import EvalConfig
+from pursuit.settings import RunConfig
+
+ARCHITECTURES = ("predictive", "no_prediction", "sparse_coding")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrequencyConfig(Validated):
+    """Sinusoidal hand motion in pan relative to the eye (Fig. 8–9; ALGORITHMS §9.3)."""
+
+    frequencies_hz: tuple[float, ...] = param((0.5, 1.0, 1.5, 2.0), low=0.0, low_open=True, doc="test frequencies")
+    amplitude_deg: float = param(6.0, low=0.0, low_open=True, doc="hand swing ± this many degrees in pan")
+    cycles: int = param(5, low=2, doc="cycles per test; the first is skipped by the sine fit")
+    period_s: float = param(0.04, low=0.0, low_open=True, doc="one iteration (paper: 40 ms)")
+    distance_m: float = param(0.6, low=0.05, doc="background plane distance")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AppearanceConfig(Validated):
+    """The wrist moves sinusoidally during test trajectories; the model is told nothing about it."""
+
+    amplitude_deg: tuple[float, float, float] = param((30.0, 15.0, 15.0), low=0.0, doc="wrist prosup, pitch, yaw")
+    frequency_hz: float = param(0.5, low=0.0, low_open=True, doc="wrist sinusoid frequency")
+    on_hand_radius_m: float = param(0.04, low=0.0, low_open=True, doc="gaze counts as on the hand within this "
+                                    "distance of the palm centre, in the palm plane")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PredictionAccuracyConfig(Validated):
+    """Fig. 4C,D: eye and arm move independently; saccade back to the hand when it leaves the fovea."""
+
+    iterations: int = param(10_000, low=2, doc="iterations (paper: 10,000)")
+    eye_velocity_sd_deg: tuple[float, float] = param((0.7337, 0.6387), low=0.0, doc="pan, tilt deg/sample")
+    saccade_radius_m: float = param(0.06, low=0.0, low_open=True, doc="saccade when the gaze is further than "
+                                    "this from the palm centre")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StudyConfig(Validated):
+    """The grid and the protocols of every analysis. ``--scale`` picks a preset (:data:`SCALES`)."""
+
+    architectures: tuple[str, ...] = param(ARCHITECTURES, doc="encoder architectures (Fig. 11 B, C, D)")
+    trials: int = param(3, low=1, doc="independent training trials per architecture (seeds base_seed + k)")
+    base_seed: int = param(0, low=0, doc="seed of the first trial")
+    iterations: int = param(400_000, low=1, doc="training iterations per run")
+    eval_every_it: int = param(80_000, low=1, doc="evaluation checkpoints (Fig. 6)")
+    run_overrides: tuple[str, ...] = param((), doc="KEY=VALUE settings applied to every run (pursuit config)")
+    curve: EvalConfig = field(default_factory=EvalConfig)
+    final: EvalConfig = field(default_factory=EvalConfig)
+    frequency: FrequencyConfig = field(default_factory=FrequencyConfig)
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    prediction: PredictionAccuracyConfig = field(default_factory=PredictionAccuracyConfig)
+    gratings: GratingConfig = field(default_factory=GratingConfig)
+    threads: int = param(1, low=1, doc="torch threads per run (one run per worker)")
+
+    def _check(self) -> None:
+        unknown = [a for a in self.architectures if a not in ARCHITECTURES]
+        if unknown or not self.architectures:
+            raise ConfigError(f"architectures: {unknown or '()'} not allowed; choose from {ARCHITECTURES}")
+        if "predictive" not in self.architectures:
+            raise ConfigError("architectures must include 'predictive' (the ablation compares against it)")
+
+
+#: presets: ``smoke`` exercises every code path in a minute or two; ``medium`` is what one 2-core machine
+#: trains in about an hour; ``paper`` is the paper's protocol.
+SCALES: dict[str, list[str]] = {
+    "smoke": [
+        "trials=1", "iterations=80", "eval_every_it=40",
+        'run_overrides=["train.controller_start_it=20", "train.log_every_it=20", "train.resume_every_it=40", '
+        '"learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10"]',
+        "curve.n_trajectories=2", "curve.length_it=20", "final.n_trajectories=2", "final.length_it=30",
+        "frequency.frequencies_hz=[1.0, 2.0]", "frequency.cycles=2", "prediction.iterations=30",
+        "gratings.wavelengths_px=[4.0, 8.0]", "gratings.n_orientations=4", "gratings.n_phases=2",
+        "gratings.v_step_deg=1.0",
+    ],
+    "medium": [
+        "trials=2", "iterations=30000", "eval_every_it=10000",
+        "curve.n_trajectories=4", "curve.length_it=300", "final.n_trajectories=10", "final.length_it=300",
+        "prediction.iterations=2000",
+    ],
+    "paper": [],
+}
+
+
+def study_config(scale: str, overrides: list[str] | None = None) -> StudyConfig:
+    """The preset ``scale`` with ``KEY=VALUE`` overrides on top."""
+    if scale not in SCALES:
+        raise ConfigError(f"unknown scale {scale!r}; choose from {sorted(SCALES)}")
+    return apply_overrides(StudyConfig(), SCALES[scale] + list(overrides or []))
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One cell of the grid."""
+
+    architecture: str
+    trial: int
+    config: RunConfig
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.architecture}-t{self.trial}-{config_hash(self.config)}"
+
+
+def config_hash(cfg: RunConfig) -> str:
+    """10 hex digits of the SHA-256 of the resolved config (canonical JSON): equal configs share a cache entry."""
+    text = json.dumps(to_dict(cfg), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+
+def grid(study: StudyConfig) -> list[RunSpec]:
+    """Every run of the study, predictive first (the reference every comparison needs), trials interleaved."""
+    specs = []
+    for trial in range(study.trials):
+        for arch in study.architectures:
+            cfg = apply_overrides(RunConfig(), [
+                f'learner.encoder.architecture="{arch}"', f"seed={study.base_seed + trial}",
+                f"train.iterations={study.iterations}", f"train.eval_every_it={study.eval_every_it}",
+                f"train.threads={study.threads}", *study.run_overrides])
+            specs.append(RunSpec(arch, trial, cfg))
+    return specs
+
+
+def run_folder(out: str | Path, spec: RunSpec) -> Path:
+    return Path(out) / "runs" / spec.run_id
+
+
+def write_status(run_dir: Path, stage: str, **extra) -> None:
+    """A small JSON the progress display polls (written atomically)."""
+    tmp = run_dir / "status.json.tmp"
+    tmp.write_text(json.dumps({"stage": stage, **extra}))
+    tmp.replace(run_dir / "status.json")
+
+
+def read_status(run_dir: Path) -> dict:
+    try:
+        return json.loads((run_dir / "status.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def run_pipeline(run_dir: str, run_cfg: dict, study_cfg: dict, train_only: bool = False) -> dict:
+    """Train one run (resuming or skipping as needed), then compute its missing analyses. Top-level and fed
+    plain dicts so that process pools and Ray can ship it. Returns the run's analysis summary."""
+    import logging
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    from pursuit.config import from_dict
+    from pursuit.experiments import analyses
+    from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train
+
+    logging.basicConfig(level=logging.WARNING)
+    cfg, study = from_dict(RunConfig, run_cfg), from_dict(StudyConfig, study_cfg)
+    torch.set_num_threads(cfg.train.threads)
+    path = Path(run_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    if cfg.train.iterations not in list_eval_checkpoints(path):
+        write_status(path, "train")
+        resume = (path / RESUME_FILE).exists() or (path / "config.toml").exists()
+        train(path, None if resume else cfg, resume=resume, progress=False,
+              on_window=lambda it: write_status(path, "train", iteration=it, of=cfg.train.iterations))
+    if train_only:
+        write_status(path, "trained")
+        return {}
+    summary = analyses.analyse_run(path, study, on_stage=lambda name: write_status(path, name))
+    write_status(path, "done")
+    return summary
