@@ -218,6 +218,31 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_figure(args) -> int:
+    from pathlib import Path
+
+    from pursuit.reports.figures import FIGURES, MissingArtifact, load_runs
+
+    names = list(FIGURES) if args.name == "all" else [args.name]
+    if names[0] not in FIGURES:
+        raise ConfigError(f"unknown figure {args.name!r}; choose from all, {', '.join(FIGURES)}")
+    try:
+        runs = load_runs(args.runs)
+    except MissingArtifact as err:
+        print(f"pursuit: {err}", file=sys.stderr)
+        return 1
+    for name in names:
+        try:
+            fig = FIGURES[name](runs, Path(args.out))
+        except MissingArtifact as err:
+            print(f"pursuit: figure {name} not drawn: {err}", file=sys.stderr)
+            if len(names) == 1:
+                return 1
+            continue
+        print("\n".join(str(p) for p in fig.paths))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pursuit", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -284,6 +309,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a study setting, e.g. --set trials=2 or --set final.length_it=500")
     p.add_argument("--train-only", action="store_true", help="train the grid; analyse and report later")
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("figure", help="draw one figure (or all) from saved run artifacts")
+    p.add_argument("name", help="all, bases, prediction, tuning, curves, frequency, heatmaps, ablation, appearance")
+    p.add_argument("runs", nargs="+", help="run folders (study DIR/runs/*) with analysis/ artifacts")
+    p.add_argument("--out", default="figures", help="output folder")
+    p.set_defaults(func=cmd_figure)
 
     p = sub.add_parser("evaluate", help="tracking RMSE of a run's checkpoints (no learning)")
     p.add_argument("run", help="run folder")

@@ -93,3 +93,22 @@ def test_test_trajectory_ignores_the_curriculum(world):
     world.end_test()
     assert not any(s.reset for s in steps) and all(s.session_type == 2 for s in steps)
     assert np.allclose([s.proprio[:4] for s in steps], arm[1:], atol=1e-4)
+
+
+def test_a_scripted_wrist_changes_the_hand_and_is_undone_after_the_test(world):
+    home = np.asarray(world.cfg.robot.home_arm_deg, float)
+    arm = np.tile(home, (3, 1))
+    wrist = np.tile(np.asarray(world.cfg.robot.wrist_deg, float), (3, 1))
+    wrist[1:, 2] += 20.0
+    still = world.start_test(arm, 0, 0.6)
+    world.step(np.array([5, 5]))
+    world.end_test()
+    first = world.start_test(arm, 0, 0.6, wrist)
+    np.testing.assert_array_equal(first.fine, still.fine)  # the wrist moves only from sample 1
+    moved = world.step(np.array([5, 5]))
+    assert np.abs(moved.fine - still.fine).mean() > 1e-3
+    assert np.linalg.norm(moved.target_velocity_deg) > 0.1  # the palm centre moved with the wrist
+    world.end_test()
+    again = world.start_test(arm, 0, 0.6)
+    np.testing.assert_array_equal(again.fine, still.fine)
+    world.end_test()

@@ -47,7 +47,8 @@ def run_local(fn: Callable, jobs: Sequence[Job], workers: int, on_tick: Callable
                         other.cancel()
                     raise RuntimeError(f"study run {futures[fut]} failed: {type(err).__name__}: {err}") from err
                 results[futures[fut]] = fut.result()
-            running = [futures[f] for f in pending if f.running()]
+            # the pool marks a queued call "running" once it is handed to a worker's queue: show at most `workers`
+            running = [n for n in order if n in {futures[f] for f in pending if f.running()}][:workers]
             queued = [n for n in order if n not in results and n not in running]
             on_tick({"done": [n for n in order if n in results], "running": running, "queued": queued})
     return results
@@ -68,6 +69,8 @@ def run_ray(fn: Callable, jobs: Sequence[Job], workers: int, on_tick: Callable[[
         if address:
             ray.init(address=address, runtime_env=env, log_to_driver=False)
         else:
+            # Ray nices its workers to 15; on a local instance the study is the foreground job, so do not
+            os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(num_cpus=workers, runtime_env=env, include_dashboard=False, log_to_driver=False)
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(fn)

@@ -39,6 +39,7 @@ class AppearanceConfig(Validated):
 
     amplitude_deg: tuple[float, float, float] = param((30.0, 15.0, 15.0), low=0.0, doc="wrist prosup, pitch, yaw")
     frequency_hz: float = param(0.5, low=0.0, low_open=True, doc="wrist sinusoid frequency")
+    n_trajectories: int = param(5, low=1, doc="the first n trajectories of the final test set")
     on_hand_radius_m: float = param(0.04, low=0.0, low_open=True, doc="gaze counts as on the hand within this "
                                     "distance of the palm centre, in the palm plane")
 
@@ -51,6 +52,7 @@ class PredictionAccuracyConfig(Validated):
     eye_velocity_sd_deg: tuple[float, float] = param((0.7337, 0.6387), low=0.0, doc="pan, tilt deg/sample")
     saccade_radius_m: float = param(0.06, low=0.0, low_open=True, doc="saccade when the gaze is further than "
                                     "this from the palm centre")
+    gabor_nodes: int = param(256, low=1, high=256, doc="Gabor fits for the first n nodes of each scale (all: 256)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,16 +85,17 @@ class StudyConfig(Validated):
 #: trains in about an hour; ``paper`` is the paper's protocol.
 SCALES: dict[str, list[str]] = {
     "smoke": [
-        "trials=1", "iterations=80", "eval_every_it=40",
-        'run_overrides=["train.controller_start_it=20", "train.log_every_it=20", "train.resume_every_it=40", '
+        "trials=1", "iterations=60", "eval_every_it=30",
+        'run_overrides=["train.controller_start_it=20", "train.log_every_it=10", "train.resume_every_it=30", '
         '"learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10"]',
-        "curve.n_trajectories=2", "curve.length_it=20", "final.n_trajectories=2", "final.length_it=30",
-        "frequency.frequencies_hz=[1.0, 2.0]", "frequency.cycles=2", "prediction.iterations=30",
+        "curve.n_trajectories=1", "curve.length_it=15", "final.n_trajectories=2", "final.length_it=20",
+        "frequency.frequencies_hz=[2.0]", "frequency.cycles=2", "appearance.n_trajectories=1",
+        "prediction.iterations=20", "prediction.gabor_nodes=8",
         "gratings.wavelengths_px=[4.0, 8.0]", "gratings.n_orientations=4", "gratings.n_phases=2",
         "gratings.v_step_deg=1.0",
     ],
     "medium": [
-        "trials=2", "iterations=30000", "eval_every_it=10000",
+        "trials=3", "iterations=30000", "eval_every_it=10000",
         "curve.n_trajectories=4", "curve.length_it=300", "final.n_trajectories=10", "final.length_it=300",
         "prediction.iterations=2000",
     ],

@@ -42,11 +42,13 @@ class EvalConfig(Validated):
 
 @dataclass(frozen=True)
 class TestCase:
-    """One fixed test trajectory: arm (T, 4) deg, texture index and plane distance (m)."""
+    """One fixed test trajectory: arm (T, 4) deg, texture index, plane distance (m) and, in appearance tests,
+    a wrist trajectory (T, 3) deg (None: the fixed wrist of training)."""
 
     arm_deg: np.ndarray
     texture_index: int
     distance_m: float
+    wrist_deg: np.ndarray | None = None
 
 
 def test_cases(cfg: EvalConfig, world: World) -> list[TestCase]:
@@ -73,7 +75,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     """Track one test trajectory; returns the RMSE and the traces (deg/sample, m)."""
     rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     learner = replace(learner, policy_gen=torch_stream(policy_seed, "eval.policy"))
-    step = world.start_test(case.arm_deg, case.texture_index, case.distance_m)
+    step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
     target, eye, gaze = [], [], []
     for _ in range(len(case.arm_deg) - 1):
         windows, proprio, reset = observation_tensors([step])
@@ -95,7 +97,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
 def still_eye_rmse(world: World, case: TestCase) -> float:
     """RMSE of an eye that never moves on ``case``: the target velocity's RMS, from kinematics alone (it is what
     :func:`run_case` with ``still_eye=True`` measures, without rendering)."""
-    target = world.kin.gaze_angles_to_point(world.kin.palm_center(np.asarray(case.arm_deg, float)))
+    target = world.kin.gaze_angles_to_point(world.kin.palm_center(np.asarray(case.arm_deg, float), case.wrist_deg))
     return float(np.sqrt(np.mean(np.diff(target, axis=0) ** 2)))
 
 

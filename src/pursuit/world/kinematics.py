@@ -104,23 +104,28 @@ class Kinematics:
                 tf = tf @ axis_angle_matrix(j.axis, np.broadcast_to(q[j.name], (batch,)))
         return tf
 
-    def hand_pose(self, arm_deg: np.ndarray) -> np.ndarray:
+    def hand_pose(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None) -> np.ndarray:
         """World pose of ``r_hand``.
 
         Args:
-            arm_deg: (B,4) shoulder pitch, roll, yaw, elbow in deg; the wrist is the config's fixed wrist.
+            arm_deg: (B,4) shoulder pitch, roll, yaw, elbow in deg.
+            wrist_deg: (B,3) or (3,) prosup, pitch, yaw in deg; None: the config's fixed wrist.
 
         Returns:
             (B,4,4) float64 homogeneous transforms r_hand -> world (m).
         """
         arm = np.radians(np.atleast_2d(np.asarray(arm_deg, np.float64)))
         q = {name: arm[:, i] for i, name in enumerate(ARM_JOINTS)}
-        q.update({k: np.full(len(arm), v) for k, v in self._wrist_rad.items()})
+        if wrist_deg is None:
+            q.update({k: np.full(len(arm), v) for k, v in self._wrist_rad.items()})
+        else:
+            wrist = np.broadcast_to(np.radians(np.asarray(wrist_deg, np.float64)), (len(arm), 3))
+            q.update({name: wrist[:, i] for i, name in enumerate(WRIST_JOINTS)})
         return self._fk(self._hand_chain, q, len(arm))
 
-    def palm_center(self, arm_deg: np.ndarray) -> np.ndarray:
+    def palm_center(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None) -> np.ndarray:
         """World position (B,3) in m of the configured palm point (``RobotConfig.palm_point_m`` in r_hand)."""
-        tf = self.hand_pose(arm_deg)
+        tf = self.hand_pose(arm_deg, wrist_deg)
         return tf[:, :3, :3] @ self.palm_point + tf[:, :3, 3]
 
     def eye_pose(self, eye_deg: np.ndarray) -> np.ndarray:

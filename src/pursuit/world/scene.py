@@ -122,6 +122,8 @@ class World:
         self.plane_babbler = Babbler(self.cfg.babble, self.rngs["world.plane_path"])
         self.iteration = iteration
         self.scripted_arm: np.ndarray | None = None
+        self.scripted_wrist: np.ndarray | None = None  # (T,3) deg in appearance tests; None: the config's wrist
+        self.wrist_deg: np.ndarray | None = None
         self.texture_index = -1
         self._begin_iteration(force_reset=True)
 
@@ -153,14 +155,14 @@ class World:
         """(3,) world position of what the eye should track now: palm centre, or the plane centre in type 1."""
         if self.session == 1 and self.scripted_arm is None:
             return self.plane_center
-        return self.kin.palm_center(self.arm_deg[None])[0]
+        return self.kin.palm_center(self.arm_deg[None], self.wrist_deg)[0]
 
     def _target_angles(self) -> np.ndarray:
         return self.kin.gaze_angles_to_point(self.target_point()[None])[0]
 
     def gaze_on_palm(self) -> np.ndarray:
         """(2,) m: the optical axis meets the palm plane here, in the palm frame's first two axes (Fig. 10)."""
-        hand = self.kin.hand_pose(self.arm_deg[None])[0]
+        hand = self.kin.hand_pose(self.arm_deg[None], self.wrist_deg)[0]
         cam = self.kin.eye_pose(self.eye.position_deg)[0]
         palm = hand[:3, :3] @ self.kin.palm_point + hand[:3, 3]
         normal, origin, axis = hand[:3, 2], cam[:3, 3], cam[:3, 2]
@@ -193,6 +195,8 @@ class World:
     def _move_arm_and_plane(self) -> None:
         if self.scripted_arm is not None:
             self.arm_deg = self.scripted_arm[min(self.iteration, len(self.scripted_arm) - 1)]
+            if self.scripted_wrist is not None:
+                self.wrist_deg = self.scripted_wrist[min(self.iteration, len(self.scripted_wrist) - 1)]
             return
         if self.session == 2:
             self.arm_deg = self.arm_babbler.next_sample()
@@ -210,6 +214,8 @@ class World:
     def observe(self) -> WorldStep:
         """Render and read the senses at the current iteration."""
         self.renderer.set_arm(self.arm_deg)
+        if self.wrist_deg is not None:
+            self.renderer.set_wrist(self.wrist_deg)
         self.renderer.set_eye(self.eye.position_deg[0])
         window = self.renderer.render_window()
         target = self._target_angles()
@@ -237,10 +243,15 @@ class World:
         return self.observe()
 
     # -------------------------------------------------------------------------------------------- testing
-    def start_test(self, arm_trajectory: np.ndarray, texture_index: int, distance_m: float) -> WorldStep:
+    def start_test(self, arm_trajectory: np.ndarray, texture_index: int, distance_m: float,
+                   wrist_trajectory: np.ndarray | None = None) -> WorldStep:
         """Begin a fixed test trajectory: scripted arm (T,4) deg, given texture and plane distance, plane straight
-        ahead, eye at zero velocity with its gaze through the palm centre (paper, "Training and Testing")."""
+        ahead, eye at zero velocity with its gaze through the palm centre (paper, "Training and Testing").
+        ``wrist_trajectory`` (T,3) deg moves the wrist too (appearance tests); the learner is not told."""
         self.scripted_arm = np.asarray(arm_trajectory, dtype=float)
+        if wrist_trajectory is not None:
+            self.scripted_wrist = np.asarray(wrist_trajectory, dtype=float).reshape(-1, 3)
+            self.wrist_deg = self.scripted_wrist[0]
         self.iteration = 0
         self.session = 2
         self.distance = distance_m
@@ -255,9 +266,26 @@ class World:
         self.prev_target = gaze
         return self.observe()
 
+    def set_eye_velocity(self, velocity_deg: np.ndarray) -> None:
+        """Impose the eye's velocity (2,) deg/sample; the next :meth:`step` with the zero acceleration moves by it
+        (analyses that drive the eye themselves, e.g. Fig. 4C,D)."""
+        self.eye = EyeState(self.eye.position_deg, np.asarray(velocity_deg, float).reshape(1, 2))
+
+    def saccade_to_target(self) -> WorldStep:
+        """Jump the gaze onto the target at zero velocity; the proprioceptive history restarts and the step is
+        flagged as a reset (a saccade is no smooth self-motion)."""
+        self.eye = EyeState(self._target_angles()[None].astype(float), np.zeros((1, 2)))
+        self.readings = start_readings(self.arm_deg, self.eye.position_deg[0])
+        self.prev_target = self._target_angles()
+        self.reset_now = True
+        return self.observe()
+
     def end_test(self) -> None:
         """Leave test mode; the curriculum continues at a reset."""
         self.scripted_arm = None
+        if self.scripted_wrist is not None:
+            self.scripted_wrist, self.wrist_deg = None, None
+            self.renderer.set_wrist(np.asarray(self.cfg.robot.wrist_deg, float))
 
     # --------------------------------------------------------------------------------------- checkpoints
     def state(self) -> dict:

@@ -129,7 +129,13 @@ class SceneRenderer:
         self.kin = Kinematics(robot)
         self.arm_deg = np.asarray(robot.cfg.home_arm_deg, np.float64)
         self.eye_deg = np.zeros(2)
+        self.wrist_deg = np.asarray(robot.cfg.wrist_deg, np.float64)
         self.eye_pose = self.kin.eye_pose(self.eye_deg[None])[0]
+
+    def set_wrist(self, wrist_deg: np.ndarray) -> None:
+        """Wrist joints (3,) deg: prosup, pitch, yaw (changes the hand's appearance; tests only)."""
+        self.wrist_deg = np.asarray(wrist_deg, np.float64).reshape(3)
+        self._apply_wrist(self.wrist_deg)
 
     def set_eye(self, eye_deg: np.ndarray) -> None:
         """Eye angles (2,) deg [pan, tilt]; the camera pose comes from our kinematics."""
@@ -168,6 +174,9 @@ class SceneRenderer:
         """Push ``self.eye_deg`` into the backend (optional: the camera pose is passed to ``_render``)."""
 
     def _apply_arm(self) -> None:
+        raise NotImplementedError
+
+    def _apply_wrist(self, wrist_deg: np.ndarray) -> None:
         raise NotImplementedError
 
     def _render(self, cam_pose: np.ndarray, fovy: float, width: int, height: int) -> np.ndarray:

@@ -88,8 +88,7 @@ class MujocoRenderer(SceneRenderer):
             self.ctx.free()
         self.ctx = mj.MjrContext(m, mj.mjtFontScale.mjFONTSCALE_100)
         mj.mjr_setBuffer(mj.mjtFramebuffer.mjFB_OFFSCREEN, self.ctx)
-        for name, value in zip(WRIST_JOINTS, self.robot.cfg.wrist_deg):
-            self.data.qpos[self._qadr[name]] = np.radians(value)
+        self._apply_wrist(self.wrist_deg)
         self._apply_arm()
         self._apply_eye()
         self._move_plane()
@@ -121,6 +120,10 @@ class MujocoRenderer(SceneRenderer):
 
     def _apply_arm(self) -> None:
         for name, value in zip(ARM_JOINTS, self.arm_deg):
+            self.data.qpos[self._qadr[name]] = np.radians(value)
+
+    def _apply_wrist(self, wrist_deg: np.ndarray) -> None:
+        for name, value in zip(WRIST_JOINTS, wrist_deg):
             self.data.qpos[self._qadr[name]] = np.radians(value)
 
     def _apply_eye(self) -> None:

@@ -68,6 +68,9 @@ class PybulletRenderer(SceneRenderer):
     def _apply_arm(self) -> None:
         self._set_joints(dict(zip(ARM_JOINTS, self.arm_deg)))
 
+    def _apply_wrist(self, wrist_deg: np.ndarray) -> None:
+        self._set_joints(dict(zip(WRIST_JOINTS, wrist_deg)))
+
     def _apply_eye(self) -> None:
         # The camera pose comes from our kinematics; the joints are set only so getLinkState agrees with it.
         self._set_joints(dict(zip(EYE_JOINTS, self.eye_deg)))

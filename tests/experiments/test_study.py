@@ -1,0 +1,94 @@
+"""The whole study at smoke scale, on the local pool and on Ray, plus the grid's caching rules."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pursuit.cli import main
+from pursuit.config import ConfigError
+from pursuit.experiments.reproduce import prepare_study, reproduce
+from pursuit.experiments.study import config_hash, grid, study_config
+from pursuit.reports.figures import FIGURES
+
+
+@pytest.fixture(scope="module")
+def smoke_study(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("study")
+    reproduce(out, study_config("smoke"), backend="local", workers=2)
+    return out
+
+
+def _tracking(run_dir: Path) -> dict:
+    return {p.name: json.loads(p.read_text()) for p in sorted((run_dir / "analysis").glob("tracking_*.json"))}
+
+
+def test_smoke_study_writes_every_figure_and_the_claims_table(smoke_study):
+    report = (smoke_study / "report.md").read_text()
+    assert "| claim | paper | this study | verdict | rule |" in report
+    for stem in ("fig4ab_bases", "fig4cd_prediction", "fig5_tuning", "fig6_learning_curves", "fig8_frequency_traces",
+                 "fig9_frequency_response", "fig10_gaze_heatmaps", "fig12_ablation", "appearance_robustness"):
+        for ext in (".png", ".pdf", ".csv"):
+            assert (smoke_study / "figures" / f"{stem}{ext}").stat().st_size > 0, stem + ext
+        assert f"figures/{stem}.png" in report
+    assert "not drawn" not in report
+    assert (smoke_study / "report.html").read_text().count("<img") >= 9
+    for run in (smoke_study / "runs").iterdir():
+        for payload in _tracking(run).values():
+            assert all(np.isfinite(payload[c]).all() for c in ("vision_proprio", "vision", "proprio", "still_eye"))
+
+
+def test_a_finished_study_is_cached_and_reruns_without_work(smoke_study):
+    stamps = {p: p.stat().st_mtime_ns for p in (smoke_study / "runs").rglob("*.json") if p.name != "status.json"}
+    reproduce(smoke_study, study_config("smoke"), backend="local", workers=1, figures=False)
+    assert stamps == {p: p.stat().st_mtime_ns for p in stamps}
+
+
+def test_figures_are_drawn_from_saved_artifacts_alone(smoke_study, tmp_path, capsys):
+    runs = sorted(str(p) for p in (smoke_study / "runs").iterdir())
+    assert main(["figure", "all", *runs, "--out", str(tmp_path)]) == 0
+    assert len(list(tmp_path.glob("*.png"))) == len(FIGURES) + 1  # the frequency analysis draws Figs. 8 and 9
+    assert main(["figure", "fig99", *runs, "--out", str(tmp_path)]) == 2
+
+
+def test_ray_backend_gives_the_local_results(smoke_study, tmp_path):
+    pytest.importorskip("ray")
+    study = study_config("smoke", ['architectures=["predictive"]'])
+    reproduce(tmp_path, study, backend="ray", workers=1, figures=False)
+    (spec,) = grid(study)
+    ray_run, local_run = tmp_path / "runs" / spec.run_id, smoke_study / "runs" / spec.run_id
+    assert local_run.exists()  # same config, same hash
+    assert _tracking(ray_run) == _tracking(local_run)
+
+
+def test_a_folder_holding_another_study_is_refused(tmp_path):
+    prepare_study(tmp_path, study_config("smoke"))
+    with pytest.raises(ConfigError, match="other settings.*trials"):
+        prepare_study(tmp_path, study_config("smoke", ["trials=2"]))
+
+
+@pytest.mark.parametrize("overrides, match", [
+    (['architectures=["predictive", "bogus"]'], "bogus"),
+    (['architectures=["sparse_coding"]'], "must include 'predictive'"),
+    (["trials=0"], "trials"),
+    (["curve.length_itt=3"], "unknown setting curve.length_itt"),
+])
+def test_bad_study_settings_name_the_problem(overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        study_config("smoke", overrides)
+
+
+def test_unknown_scale_is_refused():
+    with pytest.raises(ConfigError, match="unknown scale 'huge'"):
+        study_config("huge")
+
+
+def test_runs_are_named_by_their_config_and_trials_differ_only_in_seed():
+    specs = grid(study_config("paper"))
+    assert len(specs) == 9 and specs[0].architecture == "predictive"
+    assert len({s.run_id for s in specs}) == 9
+    assert {s.config.seed for s in specs} == {0, 1, 2}
+    again = grid(study_config("paper"))
+    assert [s.run_id for s in specs] == [s.run_id for s in again]
+    assert config_hash(specs[0].config) != config_hash(grid(study_config("paper", ["iterations=1000"]))[0].config)
