@@ -52,12 +52,12 @@ def bench_world(backend: str, n_steps: int = 100, seed: int = 0) -> dict[str, fl
 
 
 def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] = ("predictive",),
-              parts: tuple[str, ...] = ("world", "encoder", "training")) -> dict:
+              parts: tuple[str, ...] = ("world", "encoder", "training"), trials: int = 1) -> dict:
     """All benchmarks; a backend that cannot start is reported with its error instead of numbers.
 
     ``world``: ms per env step and per render for each backend; ``encoder``: ms per component per architecture
     (paper sizes, learning) and the ratio to the matmul limit; ``training``: ms per training iteration, all
-    included, per backend.
+    included, per backend; with ``trials`` > 1 also :func:`bench_trials` per backend.
     """
     report: dict = {"machine": matmul_gflops()}
     if "world" in parts:
@@ -75,7 +75,33 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
     if "training" in parts:
         report["training"] = {b: _guard(bench_training, b, max(20, n_steps // 2)) for b in backends}
         _add_limits(report)
+    if trials > 1:
+        report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_), b, max(20, n_steps // 2))
+                            for b in backends}
+        _add_trial_limits(report)
     return report
+
+
+def _add_trial_limits(report: dict) -> None:
+    """Per trial-iteration limit: one trial's arithmetic at the 1-thread matmul rate plus its render, divided by
+    the trials that can run at once (cores)."""
+    import os
+
+    from pursuit.encoder.pathway import EncoderConfig, encoder_flops
+    from pursuit.encoder.pathway import matmul_gflops as encoder_shape_gflops
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    one_thread = encoder_shape_gflops()
+    torch.set_num_threads(threads)
+    cores = os.cpu_count() or 1
+    arithmetic_ms = encoder_flops(EncoderConfig()) / 1e9 / one_thread * 1e3
+    report["machine"]["matmul_encoder_shape_gflops_1_thread"] = one_thread
+    for backend, row in report["trials"].items():
+        render = report.get("world", {}).get(backend, {}).get("render_window_ms")
+        if "trial_iteration_ms" in row and render is not None:
+            row["limit_ms"] = (arithmetic_ms + render) / min(row["trials"], cores)
+            row["ratio_to_limit"] = row["trial_iteration_ms"] / row["limit_ms"]
 
 
 def _add_limits(report: dict) -> None:
@@ -90,6 +116,47 @@ def _add_limits(report: dict) -> None:
         if "iteration_ms" in row and render is not None:
             row["limit_ms"] = arithmetic_ms + render
             row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
+
+
+def _trial_worker(backend: str, n_steps: int, seed: int, start_event, queue) -> None:
+    """One trial of :func:`bench_trials` (a spawned process, one torch thread)."""
+    torch.set_num_threads(1)
+    start_event.wait()
+    t0 = time.perf_counter()
+    row = bench_training(backend, n_steps, seed=seed)
+    queue.put({**row, "wall_s": time.perf_counter() - t0})
+
+
+def bench_trials(backend: str, n_trials: int, n_steps: int = 100) -> dict:
+    """ms per trial-iteration with ``n_trials`` independent trials run at once, one process and one torch thread
+    each (how ``pursuit reproduce`` runs a study), beside the single-trial figure measured the same way.
+
+    Each process times its own steps (median, stage-2 learning included); ``trial_iteration_ms`` is the median
+    iteration divided by the number of trials, i.e. the machine's throughput when all trials run together.
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+
+    def run(n: int) -> list[dict]:
+        start, queue = ctx.Event(), ctx.Queue()
+        procs = [ctx.Process(target=_trial_worker, args=(backend, n_steps, seed, start, queue)) for seed in range(n)]
+        for p in procs:
+            p.start()
+        start.set()
+        rows = [queue.get() for _ in procs]
+        for p in procs:
+            p.join()
+        return rows
+
+    single = run(1)[0]
+    rows = run(n_trials)
+    iteration_ms = statistics.median(r["iteration_ms"] for r in rows)
+    return {"backend": single["backend"], "trials": n_trials, "single_trial_iteration_ms": single["iteration_ms"],
+            "iteration_ms_per_process": iteration_ms, "trial_iteration_ms": iteration_ms / n_trials,
+            "world_ms": statistics.median(r["world_ms"] for r in rows),
+            "learner_ms": statistics.median(r["learner_ms"] for r in rows),
+            "speedup": single["iteration_ms"] / (iteration_ms / n_trials)}
 
 
 def _guard(fn, backend: str, n: int) -> dict:

@@ -77,7 +77,9 @@ def cmd_bench(args) -> int:
     torch.set_num_threads(args.threads)
     backends = ["pybullet", "mujoco"] if args.backend == "all" else [args.backend]
     archs = tuple(a.replace("-", "_") for a in args.architectures.split(","))
-    report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")))
+    if args.trials < 1:
+        raise ConfigError(f"--trials must be at least 1, got {args.trials}")
+    report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")), trials=args.trials)
     print(json.dumps(report, indent=2) if args.json else _format_bench(report))
     return 0
 
@@ -90,7 +92,7 @@ def _format_bench(report: dict) -> str:
         sd = report["babbling_target_velocity_sd_deg"]
         lines.append(f"babbling target eye velocity SD: pan {sd['pan']:.3f}, tilt {sd['tilt']:.3f} deg/sample "
                      f"(paper {sd['paper_pan']}, {sd['paper_tilt']})")
-    for section in ("world", "encoder", "training"):
+    for section in ("world", "encoder", "training", "trials"):
         for name, row in report.get(section, {}).items():
             if "error" in row:
                 lines.append(f"{section} {name}: unavailable ({row['error']})")
@@ -268,6 +270,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--parts", default="world,encoder,training", help="comma-separated: world, encoder, training")
     p.add_argument("--architectures", default="predictive,no-prediction,sparse-coding",
                    help="encoder architectures to time")
+    p.add_argument("--trials", type=int, default=1,
+                   help="also time this many independent trials at once (one process each), beside one alone")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -33,7 +33,8 @@ def test_smoke_study_writes_every_figure_and_the_claims_table(smoke_study):
             assert (smoke_study / "figures" / f"{stem}{ext}").stat().st_size > 0, stem + ext
         assert f"figures/{stem}.png" in report
     assert "not drawn" not in report
-    assert (smoke_study / "report.html").read_text().count("<img") >= 9
+    assert "figures/tracking_video.gif" in report
+    assert (smoke_study / "report.html").read_text().count("<img") >= 10
     for run in (smoke_study / "runs").iterdir():
         for payload in _tracking(run).values():
             assert all(np.isfinite(payload[c]).all() for c in ("vision_proprio", "vision", "proprio", "still_eye"))
@@ -48,7 +49,8 @@ def test_a_finished_study_is_cached_and_reruns_without_work(smoke_study):
 def test_figures_are_drawn_from_saved_artifacts_alone(smoke_study, tmp_path, capsys):
     runs = sorted(str(p) for p in (smoke_study / "runs").iterdir())
     assert main(["figure", "all", *runs, "--out", str(tmp_path)]) == 0
-    assert len(list(tmp_path.glob("*.png"))) == len(FIGURES) + 1  # the frequency analysis draws Figs. 8 and 9
+    # every figure is a PNG (the frequency analysis draws Figs. 8 and 9) except the video, a GIF
+    assert len(list(tmp_path.glob("*.png"))) == len(FIGURES) and len(list(tmp_path.glob("*.gif"))) == 1
     assert main(["figure", "fig99", *runs, "--out", str(tmp_path)]) == 2
 
 

@@ -50,7 +50,8 @@ def _write_json(path: Path, payload: dict) -> None:
 # ------------------------------------------------------------------------------------ tracking RMSE
 def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, keep_traces: bool) -> dict:
     """RMSE per condition and trajectory of one checkpoint (sampled actions, as in training); with
-    ``keep_traces`` also the gaze-on-palm points (Fig. 10) in ``RUN/analysis/gaze_<it>.npz``."""
+    ``keep_traces`` also the gaze-on-palm points (Fig. 10) in ``RUN/analysis/gaze_<it>.npz`` and the fine fovea
+    along the first trajectory (the tracking video) in ``frames_<it>.npz``."""
     cfg, learner, it = load_run_checkpoint(run_dir, iteration)
     frozen = frozen_learner_config(cfg.learner)
     cases = test_cases(protocol, world)
@@ -58,15 +59,17 @@ def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, kee
            "protocol": {"n_trajectories": protocol.n_trajectories, "length_it": protocol.length_it,
                         "test_seed": protocol.test_seed},
            "still_eye": [still_eye_rmse(world, c) for c in cases]}
-    traces = {}
+    traces, frames = {}, {}
     for condition in CONDITIONS:
-        rows = [run_case(world, frozen, learner, c, condition, False, protocol.test_seed + i)
-                for i, c in enumerate(cases)]
+        rows = [run_case(world, frozen, learner, c, condition, False, protocol.test_seed + i,
+                         keep_frames=keep_traces and i == 0) for i, c in enumerate(cases)]
         out[condition] = [r["rmse"] for r in rows]
         if keep_traces:
             traces[condition] = np.stack([r["gaze_on_palm"] for r in rows]).astype(np.float32)
+            frames[condition] = rows[0]["frames"]
     if keep_traces:
         np.savez_compressed(analysis_dir(run_dir) / f"gaze_{it:07d}.npz", **traces)
+        np.savez_compressed(analysis_dir(run_dir) / f"frames_{it:07d}.npz", **frames)
     return out
 
 
@@ -74,25 +77,27 @@ def analyse_run(run_dir: Path, study: StudyConfig, on_stage: Callable[[str], Non
     """Every analysis of one trained run that has no artifact yet; returns the small summary (JSON-able)."""
     run_dir = Path(run_dir)
     adir = analysis_dir(run_dir)
-    cfg, _, final_it = load_run_checkpoint(run_dir)
+    checkpoints = sorted(list_eval_checkpoints(run_dir))
+    final_it = checkpoints[-1]
+    todo = [(f"evaluate {it}", adir / f"tracking_{it:07d}.json", it) for it in checkpoints]
+    todo += [(name, adir / f"{name}.json", name) for name in EXTRA_ANALYSES]
+    todo = [t for t in todo if not t[1].exists() and not t[1].with_suffix(".skip").exists()]
+    if not todo:
+        return {"run": run_dir.name, "final_iteration": final_it}
+    cfg, _, _ = load_run_checkpoint(run_dir)
     world = World(cfg.world, seed=cfg.seed)
     try:
-        for it in sorted(list_eval_checkpoints(run_dir)):
-            is_final = it == final_it
-            path = adir / (f"tracking_{it:07d}.json")
-            if not path.exists():
-                on_stage(f"evaluate {it}")
-                protocol = study.final if is_final else study.curve
-                _write_json(path, evaluate_tracking(world, run_dir, it, protocol, keep_traces=is_final))
-        for name, fn in EXTRA_ANALYSES.items():
-            path = adir / f"{name}.json"
-            if not path.exists() and not (adir / f"{name}.skip").exists():
-                on_stage(name)
-                result = fn(world, run_dir, study)
-                if result is None:  # does not apply to this architecture
-                    (adir / f"{name}.skip").touch()
-                else:
-                    _write_json(path, result)
+        for stage, path, what in todo:
+            on_stage(stage)
+            if isinstance(what, int):  # a tracking evaluation of checkpoint `what`
+                protocol = study.final if what == final_it else study.curve
+                result = evaluate_tracking(world, run_dir, what, protocol, keep_traces=what == final_it)
+            else:
+                result = EXTRA_ANALYSES[what](world, run_dir, study)
+            if result is None:  # the analysis does not apply to this architecture
+                path.with_suffix(".skip").touch()
+            else:
+                _write_json(path, result)
     finally:
         world.close()
     return {"run": run_dir.name, "final_iteration": final_it}

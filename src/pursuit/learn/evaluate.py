@@ -71,13 +71,16 @@ def frozen_learner_config(cfg: LearnerConfig) -> LearnerConfig:
 
 
 def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: TestCase, condition: str,
-             greedy: bool, policy_seed: int, still_eye: bool = False) -> dict:
-    """Track one test trajectory; returns the RMSE and the traces (deg/sample, m)."""
+             greedy: bool, policy_seed: int, still_eye: bool = False, keep_frames: bool = False) -> dict:
+    """Track one test trajectory; returns the RMSE and the traces (deg/sample, m), and with ``keep_frames`` the
+    fine fovea at every step as ``frames`` (T, 55, 55) uint8."""
     rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     learner = replace(learner, policy_gen=torch_stream(policy_seed, "eval.policy"))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
-    target, eye, gaze = [], [], []
+    target, eye, gaze, frames = [], [], [], []
     for _ in range(len(case.arm_deg) - 1):
+        if keep_frames:
+            frames.append(np.clip(step.fine * 255 + 0.5, 0, 255).astype(np.uint8))
         windows, proprio, reset = observation_tensors([step])
         if condition == "vision":
             proprio[:, :4] = torch.from_numpy(rest)
@@ -90,8 +93,11 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
         gaze.append(step.gaze_on_palm_m)
     world.end_test()
     target, eye = np.asarray(target), np.asarray(eye)
-    return {"rmse": float(np.sqrt(np.mean((target - eye) ** 2))), "target": target, "eye": eye,
-            "gaze_on_palm": np.asarray(gaze)}
+    out = {"rmse": float(np.sqrt(np.mean((target - eye) ** 2))), "target": target, "eye": eye,
+           "gaze_on_palm": np.asarray(gaze)}
+    if keep_frames:
+        out["frames"] = np.stack(frames)
+    return out
 
 
 def still_eye_rmse(world: World, case: TestCase) -> float:

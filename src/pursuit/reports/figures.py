@@ -378,7 +378,29 @@ def fig_appearance(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     return Figure("appearance", paths, numbers)
 
 
+# ------------------------------------------------------------------------------------------------- video
+def fig_video(runs: list[RunArtifacts], out_dir: Path, scale: int = 3, fps: int = 25) -> Figure:
+    """Animated GIF of the eye's fine fovea while tracking the first final test trajectory, the three conditions
+    side by side (first predictive run; 25 frames/s = the paper's 40 ms iteration)."""
+    from PIL import Image
+
+    pred = [r for r in by_architecture(runs).get("predictive", [])
+            if (r.run_dir / "analysis" / f"frames_{r.final_iteration:07d}.npz").exists()]
+    if not pred:
+        raise MissingArtifact("no predictive run has analysis/frames_*.npz")
+    frames = np.load(pred[0].run_dir / "analysis" / f"frames_{pred[0].final_iteration:07d}.npz")
+    clips = [frames[c] for c in CONDITIONS]  # (T,55,55) each
+    gap = np.full((clips[0].shape[0], clips[0].shape[1], 4), 255, np.uint8)
+    strip = np.concatenate([part for c in clips for part in (c, gap)][:-1], axis=2)
+    images = [Image.fromarray(f).resize((f.shape[1] * scale, f.shape[0] * scale), Image.NEAREST) for f in strip]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = Path(out_dir) / "tracking_video.gif"
+    images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
+    return Figure("video", [path], {"frames": len(images), "order": list(CONDITIONS)})
+
+
 FIGURES: dict[str, Callable[[list[RunArtifacts], Path], Figure]] = {
     "bases": fig_bases, "prediction": fig_prediction, "tuning": fig_tuning, "curves": fig_curves,
     "frequency": fig_frequency, "heatmaps": fig_heatmaps, "ablation": fig_ablation, "appearance": fig_appearance,
+    "video": fig_video,
 }

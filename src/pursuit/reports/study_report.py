@@ -160,7 +160,7 @@ def write_report(out: str | Path, study, specs, figures: bool = True) -> Path:
     for name, fig in figs.items():
         doc = (FIGURES[name].__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
         for path in fig.paths:
-            if path.suffix == ".png":
+            if path.suffix in (".png", ".gif"):
                 blocks.append(("img", path.relative_to(out).as_posix(), f"{path.stem}: {doc}"))
     for name, why in missing.items():
         blocks.append(("p", f"Figure {name} not drawn: {why}"))
