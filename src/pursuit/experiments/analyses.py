@@ -48,7 +48,8 @@ def _write_json(path: Path, payload: dict) -> None:
 
 
 # ------------------------------------------------------------------------------------ tracking RMSE
-def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, keep_traces: bool) -> dict:
+def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, keep_traces: bool,
+                      greedy_too: bool = False) -> dict:
     """RMSE per condition and trajectory of one checkpoint (sampled actions, as in training); with
     ``keep_traces`` also the gaze-on-palm points (Fig. 10) in ``RUN/analysis/gaze_<it>.npz`` and the fine fovea
     along the first trajectory (the tracking video) in ``frames_<it>.npz``."""
@@ -67,6 +68,9 @@ def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, kee
         if keep_traces:
             traces[condition] = np.stack([r["gaze_on_palm"] for r in rows]).astype(np.float32)
             frames[condition] = rows[0]["frames"]
+    if greedy_too:
+        out["vision_proprio_greedy"] = [run_case(world, frozen, learner, c, "vision_proprio", True, 0)["rmse"]
+                                        for c in cases]
     if keep_traces:
         np.savez_compressed(analysis_dir(run_dir) / f"gaze_{it:07d}.npz", **traces)
         np.savez_compressed(analysis_dir(run_dir) / f"frames_{it:07d}.npz", **frames)
@@ -91,7 +95,9 @@ def analyse_run(run_dir: Path, study: StudyConfig, on_stage: Callable[[str], Non
             on_stage(stage)
             if isinstance(what, int):  # a tracking evaluation of checkpoint `what`
                 protocol = study.final if what == final_it else study.curve
-                result = evaluate_tracking(world, run_dir, what, protocol, keep_traces=what == final_it)
+                final = what == final_it
+                result = evaluate_tracking(world, run_dir, what, protocol, keep_traces=final,
+                                           greedy_too=final and study.final_greedy)
             else:
                 result = EXTRA_ANALYSES[what](world, run_dir, study)
             if result is None:  # the analysis does not apply to this architecture

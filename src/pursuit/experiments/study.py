@@ -67,6 +67,8 @@ class StudyConfig(Validated):
     run_overrides: tuple[str, ...] = param((), doc="KEY=VALUE settings applied to every run (pursuit config)")
     curve: EvalConfig = field(default_factory=EvalConfig)
     final: EvalConfig = field(default_factory=EvalConfig)
+    final_greedy: bool = param(True, doc="also track the final test set with V+P and the most probable action "
+                               "(separates the learned policy from its exploration noise)")
     frequency: FrequencyConfig = field(default_factory=FrequencyConfig)
     appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
     prediction: PredictionAccuracyConfig = field(default_factory=PredictionAccuracyConfig)

@@ -198,22 +198,32 @@ def fig_tuning(runs: list[RunArtifacts], out_dir: Path) -> Figure:
 # ------------------------------------------------------------------------------------------------ Fig. 6
 def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     """Tracking RMSE at each checkpoint per condition, mean ± s.e.m. over trajectories × training trials, for
-    each architecture (the paper's Fig. 6 is the predictive one), with the still eye as a reference."""
+    each architecture (the paper's Fig. 6 is the predictive one), with the still eye as a reference. Every point
+    uses the same test trajectories (the curve's; the final checkpoint's larger set is Fig. 12's)."""
     plt = _plt()
     groups = by_architecture(runs)
     fig, axes = plt.subplots(1, len(groups), figsize=(4.4 * len(groups), 3.6), squeeze=False, sharey=True)
     numbers, rows = {}, []
     for ax, (arch, rs) in zip(axes[0], groups.items()):
         iterations = sorted(set.intersection(*[set(r.tracking) for r in rs]))
+        # the same test trajectories at every checkpoint: the final test set starts with the curve's
+        n_same = min(len(r.tracking[it]["vision_proprio"]) for r in rs for it in iterations)
         for c, condition in enumerate(CONDITIONS):
-            stats = [_mean_sem(np.concatenate([r.tracking[it][condition] for r in rs])) for it in iterations]
+            stats = [_mean_sem(np.concatenate([r.tracking[it][condition][:n_same] for r in rs])) for it in iterations]
             m, e = np.array(stats).T
             ax.errorbar(np.asarray(iterations) / 1000, m, yerr=e, marker="o", ms=3, capsize=2, label=LABELS[condition],
                         color=f"C{c}")
             rows += [[arch, it, condition, mi, ei, len(rs)] for it, mi, ei in zip(iterations, m, e)]
             numbers[f"{arch}/{condition}/final"] = float(m[-1])
             numbers[f"{arch}/{condition}/start"] = float(m[0])
-        still = _mean_sem(np.concatenate([r.tracking[iterations[-1]]["still_eye"] for r in rs]))
+        last = [r.tracking[iterations[-1]] for r in rs]
+        if all("vision_proprio_greedy" in t for t in last):
+            greedy = _mean_sem(np.concatenate([t["vision_proprio_greedy"][:n_same] for t in last]))
+            numbers[f"{arch}/vision_proprio_greedy/final"] = greedy[0]
+            ax.errorbar([iterations[-1] / 1000], [greedy[0]], yerr=[greedy[1]], marker="*", ms=8, color="C0", ls="",
+                        label="V+P, most probable action")
+            rows.append([arch, iterations[-1], "vision_proprio_greedy", greedy[0], greedy[1], len(rs)])
+        still = _mean_sem(np.concatenate([r.tracking[iterations[-1]]["still_eye"][:n_same] for r in rs]))
         numbers[f"{arch}/still_eye"] = still[0]
         ax.axhline(still[0], color="0.5", ls="--", lw=1, label="eye held still")
         ax.set(xlabel="training iterations (thousands)", title=f"{ARCH_LABELS.get(arch, arch)}, {len(rs)} trial(s)")
@@ -267,6 +277,7 @@ def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         ax_p.plot(f_line, -360 * f_line * delay_ms / 1000, color="0.5", ls=ls, lw=1,
                   label=f"pure {delay_ms} ms delay (human eye-alone / hand, Gauthier 1988)")
     ax_g.set(xlabel="frequency (Hz)", ylabel="velocity gain", title="A  gain (model)")
+    ax_g.ticklabel_format(axis="y", useOffset=False)
     ax_p.set(xlabel="frequency (Hz)", ylabel="phase (deg, negative = lag)", title="B  phase (model)")
     ax_g.legend(fontsize=6)
     ax_p.legend(fontsize=6)

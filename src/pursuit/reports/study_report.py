@@ -38,7 +38,8 @@ def _curve_claims(n: dict) -> list[dict]:
              "agrees: V+P below both; partly: below one"),
         _row("Fig. 6: the learned controller tracks the hand (RMSE falls with training)",
              "RMSE falls from the untrained level to a low steady state",
-             f"V+P {_fmt(start)} → {_fmt(vp)}; eye held still {_fmt(still)}",
+             f"V+P {_fmt(start)} → {_fmt(vp)} (most probable action: "
+             f"{_fmt(n.get('predictive/vision_proprio_greedy/final'))}); eye held still {_fmt(still)}",
              "agrees" if vp < still else ("partly" if vp < start else "disagrees"),
              "agrees: below the still eye; partly: below the untrained model only"),
     ]
