@@ -53,6 +53,9 @@ class Renderer(Protocol):
     def set_arm(self, arm_deg: np.ndarray) -> None:
         """Arm joints (4,) deg: shoulder pitch, roll, yaw, elbow (the wrist stays at the config's value)."""
 
+    def set_wrist(self, wrist_deg: np.ndarray) -> None:
+        """Wrist joints (3,) deg: prosup, pitch, yaw (appearance tests; training keeps the config's wrist)."""
+
     def set_eye(self, eye_deg: np.ndarray) -> None:
         """Eye angles (2,) deg [pan, tilt]."""
 
