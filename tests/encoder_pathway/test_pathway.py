@@ -1,6 +1,7 @@
 """The whole visual pathway (ALGORITHMS §0, §7) for all three architectures, on small stage sizes."""
 
 import io
+from dataclasses import replace
 
 import pytest
 import torch
@@ -88,27 +89,34 @@ def test_bench_encoder_runs():
     assert 500 < res["encoder_mflop"] < 1000 and res["ratio_to_matmul"] > 0
 
 
-def test_span_form_is_exact():
-    """TUNING §9.1: the 198-d no-prediction stage 2 sees exactly the 1024-d input, rotated (x2 = y·Vᵀ)."""
+@pytest.mark.parametrize("architecture, z_dim", [("no_prediction", 198), ("predictive", 99 + 2 * 256)])
+def test_span_form_is_exact(architecture, z_dim):
+    """TUNING §9.1: the span-form stage 2 sees exactly the 1024-d input, rotated (x2 = y·Vᵀ)."""
     g = torch.Generator().manual_seed(5)
     s1 = gs.init_state(gs.GassomConfig(), 2, g)
-    st2 = s2.Stage2Config(n_nodes=16, burnin_it=3, belief_reset_it=0)
-    cfgs = {f: pw.EncoderConfig(architecture="no_prediction", stage2_form=f, stage2=st2) for f in ("full", "span")}
+    st2 = s2.Stage2Config(n_nodes=16, burnin_it=3, belief_reset_it=0, warmup_it=0)
+    cfgs = {f: pw.EncoderConfig(architecture=architecture, stage2_form=f, stage2=st2) for f in ("full", "span")}
     sts = {f: pw.init_encoder(c, g, "cpu", s1) for f, c in cfgs.items()}
+    sts["span"] = replace(sts["span"], predictor=sts["full"].predictor)  # the same p_hat in both forms
     frames = torch.rand(5, 1, 2, 55, 55, generator=g)
+    u = torch.randn(5, 1, 12, generator=g)
     for t in range(4):
         for f in sts:
-            _, sts[f] = pw.encode_step(cfgs[f], sts[f], frames[t], torch.zeros(1, 12))
+            _, sts[f] = pw.encode_step(cfgs[f], sts[f], frames[t], u[t])
     lift = sts["span"].stage2_lift
-    assert lift.shape == (2, 1024, 198)
-    assert torch.allclose(lift.transpose(1, 2) @ lift, torch.eye(198).expand(2, -1, -1), atol=1e-4)
+    assert lift.shape == (2, 1024, z_dim)
+    assert torch.allclose(lift.transpose(1, 2) @ lift, torch.eye(z_dim).expand(2, -1, -1), atol=1e-4)
     x = pw.extract_patches(frames[4])
-    r = torch.cat([x, pw.extract_patches(frames[3])], -1)
+    second = torch.randn(1, 2, 100, 512, generator=g) if architecture == "predictive" else pw.extract_patches(frames[3])
+    r = torch.cat([x, second], -1)
     for whitened in (False, True):
         y = {f: s2.prepare_input(sts[f].stage2, r, whitened, pw.stage2_config(cfgs[f]).center) for f in sts}
         lifted = torch.einsum("sdr,bspr->bspd", lift, y["span"])
         assert torch.allclose(lifted, y["full"], atol=1e-4), whitened
     assert pw.stage2_bases(sts["span"]).shape == (2, 16, 1024, 2)
-    assert pw.encoder_flops(cfgs["span"]) < 0.5 * pw.encoder_flops(cfgs["full"])
-    with pytest.raises(ConfigError):
-        pw.EncoderConfig(architecture="predictive", stage2_form="span")
+    assert pw.encoder_flops(cfgs["span"]) < 0.7 * pw.encoder_flops(cfgs["full"])
+
+
+def test_the_sparse_coder_has_no_span_form():
+    with pytest.raises(ConfigError, match="needs a stage 2"):
+        pw.EncoderConfig(architecture="sparse_coding", stage2_form="span")

@@ -42,23 +42,25 @@ class EncoderConfig(Validated):
     )
     patch_eps: float = param(1e-4, low=0.0, low_open=True, doc="norm floor of the patch normalisation")
     stage2_form: Literal["full", "span"] = param(
-        "full", doc="span: the exact 198-d form of the no-prediction stage 2 (TUNING §9.1), 3-4x less work"
+        "full", doc="span: stage 2 in the exact span of its input (TUNING §9.1): 198-d without prediction (3-4x "
+        "less work), 611-d with it (1.7x less)"
     )
     predictor: pred.PredictorConfig = param(default_factory=pred.PredictorConfig)
     stage2: s2.Stage2Config = param(default_factory=s2.Stage2Config)
     sparse: sc.SparseConfig = param(default_factory=sc.SparseConfig)
 
     def _check(self) -> None:
-        if self.stage2_form == "span" and self.architecture != "no_prediction":
-            raise ConfigError("stage2_form = 'span' needs architecture = 'no_prediction' (fixed input span, §9.1)")
+        if self.stage2_form == "span" and self.architecture == "sparse_coding":
+            raise ConfigError("stage2_form = 'span' needs a stage 2 (architecture predictive or no_prediction)")
 
 
 def stage2_config(cfg: EncoderConfig) -> s2.Stage2Config:
     """Stage-2 settings in effect: the warm-up (waiting for the predictor to settle) only applies to "predictive";
     the span form's input map already centres x2."""
+    center = cfg.stage2.center and cfg.stage2_form == "full"
     if cfg.architecture == "predictive":
-        return cfg.stage2
-    return replace(cfg.stage2, warmup_it=0, center=cfg.stage2.center and cfg.stage2_form == "full")
+        return replace(cfg.stage2, center=center)
+    return replace(cfg.stage2, warmup_it=0, center=center)
 
 
 @dataclass
@@ -134,9 +136,10 @@ def _in_map(cfg: EncoderConfig, s1: gs.GassomState) -> tuple[Tensor, Tensor | No
 
     predictive: r = [x(t), p_hat(t) flat] (R = 100 + 2N), A = blockdiag(B1, I); no_prediction: r = [x(t), x(t-1)]
     (R = 200), A = blockdiag(B1, B1), where B1 (S,100,2N) holds the stage-1 bases (p_flat = x·B1, Eq. 2).
-    Span form (TUNING §9.1): r holds two zero-mean patches, so r = r·Q·Qᵀ with Q (200,198) orthonormal, and the
-    centred map restricted to them, Qᵀ·A·C = U Σ Vᵀ, is 198-d: stage 2 runs exactly on y = r·QUΣ with bases
-    B_1024 = V·B_198. Returns (QUΣ (S,200,198), V (S,1024,198)).
+    Span form (TUNING §9.1): r holds two zero-mean patches (or one and p_hat), so r = r·Q·Qᵀ with Q (200,198)
+    (or (100 + 2N, 99 + 2N)) orthonormal, and the centred map restricted to that span, Qᵀ·A·C = U Σ Vᵀ, is Z-d
+    (198, or 611 at N = 256): stage 2 runs exactly on y = r·QUΣ with bases B_1024 = V·B_Z.
+    Returns (QUΣ (S,R,Z), V (S,1024,Z)).
     """
     s, n, d, k = s1.bases.shape
     b1 = s1.bases.permute(0, 2, 1, 3).reshape(s, d, n * k)
@@ -146,12 +149,14 @@ def _in_map(cfg: EncoderConfig, s1: gs.GassomState) -> tuple[Tensor, Tensor | No
     a_map = torch.cat([top, bottom], dim=1)
     if cfg.stage2_form == "full":
         return a_map, None
-    # r only takes values in Z = {each 100-d half zero-mean} (198-d): restrict A·C to Z, then take its thin SVD
+    # r only takes values in Z = {x zero-mean, second half zero-mean patch or free p_hat}: restrict A·C to Z,
+    # then take its thin SVD
     centre = torch.eye(d, dtype=torch.float64, device=b1.device) - 1.0 / d
     q1 = torch.linalg.eigh(centre)[1][:, 1:]  # (100, 99) orthonormal basis of the zero-mean patches
-    q = torch.block_diag(q1, q1)  # (200, 198)
-    ac = (a_map - a_map.mean(-1, keepdim=True)).double()  # row-form A·C (S,200,1024)
-    u, sv, vh = torch.linalg.svd(q.T @ ac, full_matrices=False)  # (S,198,198), (S,198), (S,198,1024)
+    second = torch.eye(n * k, dtype=torch.float64, device=b1.device) if cfg.architecture == "predictive" else q1
+    q = torch.block_diag(q1, second)  # (200, 198) or (100 + 2N, 99 + 2N)
+    ac = (a_map - a_map.mean(-1, keepdim=True)).double()  # row-form A·C (S,R,1024)
+    u, sv, vh = torch.linalg.svd(q.T @ ac, full_matrices=False)  # (S,Z,Z), (S,Z), (S,Z,1024)
     return (q @ (u * sv[..., None, :])).float(), vh.transpose(-1, -2).float()
 
 
@@ -280,7 +285,8 @@ def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
         return f + sc.sparse_flops(s, p, 2 * d, c.n_atoms, c.n_active, c.learn)
     c2 = cfg.stage2
     r_dim = d + 2 * n_nodes if cfg.architecture == "predictive" else 2 * d
-    dim = 4 * n_nodes if cfg.stage2_form == "full" else 2 * (d - 1)
+    span_dim = (d - 1) + (2 * n_nodes if cfg.architecture == "predictive" else d - 1)
+    dim = 4 * n_nodes if cfg.stage2_form == "full" else span_dim
     f += s2.stage2_flops(s, p, dim, c2.n_nodes, c2.whiten, c2.learn, r_dim)
     if cfg.architecture == "predictive":
         f += pred.predictor_flops(s, n_nodes, p, cfg.predictor.n_inputs, cfg.predictor.n_hidden)
