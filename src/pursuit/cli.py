@@ -220,6 +220,23 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_analyse(args) -> int:
+    from pathlib import Path
+
+    from pursuit.experiments.analyses import analyse_run
+    from pursuit.experiments.study import study_config
+    from pursuit.learn.run import list_eval_checkpoints
+
+    _import_pybullet_quietly()
+    study = study_config(args.scale, args.overrides)
+    for run in map(Path, args.runs):
+        if not list_eval_checkpoints(run):
+            raise ConfigError(f"{run} holds no evaluation checkpoints (checkpoints/eval_*.pt); is it a training run?")
+        analyse_run(run, study, on_stage=lambda name, run=run: log.info("%s: %s", run.name, name))
+        print(f"analysed {run} (artifacts in {run / 'analysis'})")
+    return 0
+
+
 def cmd_figure(args) -> int:
     from pathlib import Path
 
@@ -313,6 +330,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a study setting, e.g. --set trials=2 or --set final.length_it=500")
     p.add_argument("--train-only", action="store_true", help="train the grid; analyse and report later")
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("analyse", help="run every analysis of the study on existing training runs")
+    p.add_argument("runs", nargs="+", help="run folders (pursuit train --out RUN)")
+    p.add_argument("--scale", choices=["smoke", "medium", "paper"], default="paper", help="the analyses' protocols")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a study setting, e.g. --set final.n_trajectories=5")
+    p.set_defaults(func=cmd_analyse)
 
     p = sub.add_parser("figure", help="draw one figure (or all) from saved run artifacts")
     p.add_argument("name", help="all, bases, prediction, tuning, curves, frequency, heatmaps, ablation, appearance")

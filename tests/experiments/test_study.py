@@ -94,3 +94,8 @@ def test_runs_are_named_by_their_config_and_trials_differ_only_in_seed():
     again = grid(study_config("paper"))
     assert [s.run_id for s in specs] == [s.run_id for s in again]
     assert config_hash(specs[0].config) != config_hash(grid(study_config("paper", ["iterations=1000"]))[0].config)
+
+
+def test_analyse_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
+    assert main(["analyse", str(tmp_path), "--scale", "smoke"]) == 2
+    assert "holds no evaluation checkpoints" in capsys.readouterr().err
