@@ -228,7 +228,10 @@ def cmd_analyse(args) -> int:
     from pursuit.learn.run import list_eval_checkpoints
 
     _import_pybullet_quietly()
+    import torch
+
     study = study_config(args.scale, args.overrides)
+    torch.set_num_threads(study.threads)
     for run in map(Path, args.runs):
         if not list_eval_checkpoints(run):
             raise ConfigError(f"{run} holds no evaluation checkpoints (checkpoints/eval_*.pt); is it a training run?")
