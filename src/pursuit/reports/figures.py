@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pursuit.experiments.gabor import FREQ_BOUNDS_CYC_PER_PX
 from pursuit.experiments.stats import paired_comparison
 
 CONDITIONS = ("vision_proprio", "vision", "proprio")
@@ -131,7 +132,9 @@ def fig_prediction(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     cos_hat = np.mean([p["cos_predicted"] for p in pred], axis=0)[:, :n_fit]  # (S,N)
     cos_id = np.mean([p["cos_identity"] for p in pred], axis=0)[:, :n_fit]
     r2 = np.asarray(pred[0]["gabor_r2"])
-    good = np.isfinite(freq) & (r2 >= 0.5)  # a poor fit has no meaningful frequency
+    # a poor fit, or one pinned at the lowest frequency allowed (an envelope holding under a cycle: the frequency
+    # is then undetermined), has no meaningful frequency
+    good = np.isfinite(freq) & (r2 >= 0.5) & (freq > 1.05 * FREQ_BOUNDS_CYC_PER_PX[0])
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     numbers, rows = {}, []
     for s, (ax, scale) in enumerate(zip(axes, ("fine", "coarse"))):
@@ -144,11 +147,12 @@ def fig_prediction(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         numbers[f"mean_cos_{scale}"] = float(cos_hat[s].mean())
         numbers[f"mean_cos_identity_{scale}"] = float(cos_id[s].mean())
         ax.set(xlabel="spatial frequency of the Gabor fit (cycles/px)", ylabel="mean cosine similarity",
-               title=f"{'CD'[s]}  {scale}: Spearman ρ = {rho:.2f} ({g.sum()} fits with R² ≥ 0.5)")
+               title=f"{'CD'[s]}  {scale}: Spearman ρ = {rho:.2f}, {g.sum()} fitted nodes")
         ax.legend(fontsize=7)
         rows += [[scale, n, float(freq[s, n]), float(r2[s, n]), float(cos_hat[s, n]), float(cos_id[s, n])]
                  for n in range(freq.shape[1])]
-    fig.suptitle(f"prediction accuracy, {len(pred)} predictive run(s)", fontsize=9)
+    fig.suptitle(f"prediction accuracy, {len(pred)} predictive run(s); nodes with a Gabor fit R² ≥ 0.5 above the "
+                 f"lowest frequency bound", fontsize=8)
     paths = _save(fig, Path(out_dir), "fig4cd_prediction", ["scale", "node", "freq_cyc_per_px", "gabor_r2",
                                                              "cos_predicted", "cos_identity"], rows)
     return Figure("prediction", paths, numbers)
@@ -291,7 +295,7 @@ def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
 # ----------------------------------------------------------------------------------------------- Fig. 10
 def fig_heatmaps(runs: list[RunArtifacts], out_dir: Path, half_width_m: float = 0.1, bins: int = 40) -> Figure:
     """2-D histograms of the gaze's intersection with the palm plane, per condition (predictive runs, final
-    checkpoint, every test trajectory), with the spread (RMS distance from the palm centre) per condition."""
+    checkpoint, every test trajectory), with the spread (median distance from the palm centre) per condition."""
     plt = _plt()
     pred = by_architecture(runs).get("predictive", [])
     if not pred:
@@ -306,10 +310,11 @@ def fig_heatmaps(runs: list[RunArtifacts], out_dir: Path, half_width_m: float = 
         h, _, _ = np.histogram2d(pts[finite, 0], pts[finite, 1], bins=[edges, edges])
         ax.imshow(h.T, origin="lower", extent=[edges[0] * 100, edges[-1] * 100] * 2, cmap="hot")
         ax.plot(0, 0, "c+", ms=10)
-        spread = float(np.sqrt(np.mean(np.sum(pts[finite] ** 2, axis=1)))) if finite.any() else float("nan")
+        # median, not RMS: a gaze nearly parallel to the palm meets its plane metres away
+        spread = float(np.median(np.hypot(*pts[finite].T))) if finite.any() else float("nan")
         numbers[f"{condition}/spread_m"] = spread
         numbers[f"{condition}/on_hand_4cm"] = float(np.mean(np.hypot(*pts[finite].T) <= 0.04)) if finite.any() else 0.0
-        ax.set(xlabel="palm x (cm)", ylabel="palm y (cm)", title=f"{LABELS[condition]}\nRMS distance {spread * 100:.1f} cm")
+        ax.set(xlabel="palm x (cm)", ylabel="palm y (cm)", title=f"{LABELS[condition]}\nmedian distance {spread * 100:.1f} cm")
         rows += [[condition, float(edges[i]), float(edges[j]), int(h[i, j])] for i in range(bins) for j in range(bins)
                  if h[i, j] > 0]
     paths = _save(fig, Path(out_dir), "fig10_gaze_heatmaps", ["condition", "x_m", "y_m", "count"], rows)

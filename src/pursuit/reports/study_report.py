@@ -113,7 +113,7 @@ def _frequency_claims(n: dict) -> list[dict]:
 def _heatmap_claims(n: dict) -> list[dict]:
     s_vp, s_v, s_p = (n[f"{c}/spread_m"] for c in ("vision_proprio", "vision", "proprio"))
     return [_row("Fig. 10: the gaze spreads more over the hand with proprioception only", "spread P > V+P, V",
-                 f"RMS distance V+P {_fmt(s_vp * 100)} cm, V {_fmt(s_v * 100)} cm, P {_fmt(s_p * 100)} cm",
+                 f"median distance V+P {_fmt(s_vp * 100)} cm, V {_fmt(s_v * 100)} cm, P {_fmt(s_p * 100)} cm",
                  "agrees" if s_p > max(s_vp, s_v) else ("partly" if s_p > min(s_vp, s_v) else "disagrees"),
                  "agrees: P largest; partly: larger than one")]
 
