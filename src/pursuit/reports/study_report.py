@@ -92,7 +92,14 @@ def _prediction_claims(n: dict) -> list[dict]:
                  f"Spearman ρ fine {_fmt(rf)}, coarse {_fmt(rc)}; mean cos {_fmt(n.get('mean_cos_fine'))} / "
                  f"{_fmt(n.get('mean_cos_coarse'))} (identity {_fmt(n.get('mean_cos_identity_fine'))} / "
                  f"{_fmt(n.get('mean_cos_identity_coarse'))})",
-                 "agrees" if all(ok) else ("partly" if any(ok) else "disagrees"), "agrees: ρ < 0 at both scales")]
+                 "agrees" if all(ok) else ("partly" if any(ok) else "disagrees"), "agrees: ρ < 0 at both scales"),
+            _row("Fig. 4: the predictor predicts the visual consequences of self-motion",
+                 "implied: p̂ closer to p(t) than p(t−1) is", ", ".join(
+                     f"{s} gain {_fmt(n.get(f'mean_cos_{s}', math.nan) - n.get(f'mean_cos_identity_{s}', math.nan))}"
+                     for s in ("fine", "coarse")) + " (mean cos(p̂, p) − cos(p(t−1), p))",
+                 "agrees" if all(n.get(f"mean_cos_{s}", 0) > n.get(f"mean_cos_identity_{s}", 1) + 0.01
+                                 for s in ("fine", "coarse")) else "disagrees",
+                 "agrees: above the identity predictor by > 0.01 at both scales")]
 
 
 def _frequency_claims(n: dict) -> list[dict]:
