@@ -166,7 +166,7 @@ def write_report(out: str | Path, study, specs, figures: bool = True) -> Path:
                             [[r["claim"], r["paper"], r["ours"], r["verdict"], r["rule"]] for r in table]),
                            ("h2", "Figures")]
     for name, fig in figs.items():
-        doc = (FIGURES[name].__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+        doc = " ".join((FIGURES[name].__doc__ or "").split("\n\n")[0].split())
         for path in fig.paths:
             if path.suffix in (".png", ".gif"):
                 blocks.append(("img", path.relative_to(out).as_posix(), f"{path.stem}: {doc}"))
