@@ -4,13 +4,10 @@ top-level function on the same plain-dict arguments, so they give the same resul
 
 from __future__ import annotations
 
-import logging
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
-
-log = logging.getLogger(__name__)
 
 Job = tuple[str, tuple]  # (name, args of the function)
 

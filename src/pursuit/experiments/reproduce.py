@@ -11,7 +11,6 @@ Layout of ``out``::
 
 from __future__ import annotations
 
-import logging
 import sys
 import time
 from pathlib import Path
@@ -19,8 +18,6 @@ from pathlib import Path
 from pursuit.config import ConfigError, load_toml, save_toml, to_dict
 from pursuit.experiments import backends
 from pursuit.experiments.study import StudyConfig, grid, read_status, run_folder, run_pipeline
-
-log = logging.getLogger(__name__)
 
 
 def prepare_study(out: str | Path, study: StudyConfig) -> Path:
@@ -42,8 +39,8 @@ def prepare_study(out: str | Path, study: StudyConfig) -> Path:
 class Progress:
     """One line per change (and a heartbeat): done / running (with the stage and iteration) / queued."""
 
-    def __init__(self, out: Path, names: dict[str, Path], stream=sys.stderr, heartbeat_s: float = 60.0):
-        self.out, self.names, self.stream, self.heartbeat_s = out, names, stream, heartbeat_s
+    def __init__(self, names: dict[str, Path], stream=sys.stderr, heartbeat_s: float = 60.0):
+        self.names, self.stream, self.heartbeat_s = names, stream, heartbeat_s
         self.last_line, self.last_time, self.t0 = "", 0.0, time.monotonic()
 
     def __call__(self, state: dict) -> None:
@@ -70,7 +67,7 @@ def reproduce(out: str | Path, study: StudyConfig, backend: str = "local", worke
     dirs = {spec.run_id: run_folder(out, spec) for spec in specs}
     study_dict = to_dict(study)
     jobs = [(spec.run_id, (str(dirs[spec.run_id]), to_dict(spec.config), study_dict, train_only)) for spec in specs]
-    progress = Progress(out, dirs)
+    progress = Progress(dirs)
     if backend == "local":
         backends.run_local(run_pipeline, jobs, workers, progress)
     elif backend == "ray":
