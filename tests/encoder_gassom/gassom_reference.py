@@ -45,7 +45,7 @@ def _gram_schmidt(b):
 def ref_update(cfg, state, x, proj, post, prev):
     b, s, p, d = x.shape
     n, k = cfg.n_nodes, cfg.k
-    step = int(state.step)
+    step = int(state.step.reshape(-1)[0])
     lr = cfg.lr0 * math.exp(-step / cfg.lr_tau) + cfg.lr_min
     sig = cfg.sigma_h0 * math.exp(-step / cfg.sigma_h_tau) + cfg.sigma_h_min
     side = math.isqrt(n)

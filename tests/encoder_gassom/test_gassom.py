@@ -43,7 +43,7 @@ def test_init_shapes_and_orthonormal():
     cfg = gs.GassomConfig(n_nodes=9, dim=12, prior="learned")
     s = gs.init_state(cfg, 2, _gen())
     assert s.bases.shape == (2, 9, 12, 2) and s.bases.dtype == torch.float32
-    assert s.log_trans.shape == (2, 9, 9) and s.step.dtype == torch.int64 and s.step.shape == ()
+    assert s.log_trans.shape == (2, 9, 9) and s.step.dtype == torch.int64 and s.step.shape == (2,)
     assert _max_orth_err(s.bases) < 1e-5
     assert torch.allclose(gs.transition(s).sum(-1), torch.ones(2, 9), atol=1e-5)
 

@@ -67,7 +67,7 @@ def test_update_matches_previous_implementation(k, step0, rule, winner):
         st = gs.update(cfg, st, x, proj, post)
         ref = _ref_update(cfg, ref, x, proj_ref, post_ref)
     assert (st.bases - ref.bases).abs().max() <= 1e-5
-    assert int(st.step) == int(ref.step)
+    assert torch.equal(st.step, ref.step)
 
 
 def test_prepare_input_matches_previous_implementation():

@@ -50,7 +50,7 @@ def test_patches_layout_and_norm():
 def test_tiny_pretrain_runs():
     cfg = stage1.Stage1Config(gassom=gs.GassomConfig(n_nodes=16), n_updates=30, frames_per_image=12)
     state = stage1.pretrain(cfg, [_noise_image(1, 300)], seed=3, progress=False)
-    assert state.bases.shape == (2, 16, 100, 2) and int(state.step) == 30
+    assert state.bases.shape == (2, 16, 100, 2) and state.step.tolist() == [30, 30]
     err = (state.bases.transpose(-1, -2) @ state.bases - torch.eye(2)).abs().max()
     assert float(err) < 1e-4
 

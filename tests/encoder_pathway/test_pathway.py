@@ -26,7 +26,8 @@ def _cfg(arch: str, form: str = "full") -> pw.EncoderConfig:
 def test_pathway_smoke_and_round_trip(arch, form):
     g = torch.Generator().manual_seed(0)
     cfg = _cfg(arch, form)
-    st = pw.init_encoder(cfg, g, "cpu", gabor_stage1(64, g), batch=2)
+    s1 = gabor_stage1(64, g)
+    st = pw.stack_trials([pw.init_encoder(cfg, g, "cpu", s1) for _ in range(2)])
     frames = grating_windows(2, g, n_frames=9)
     u = torch.randn(9, 2, 12, generator=g)
     for t in range(7):
@@ -50,7 +51,8 @@ def test_pathway_smoke_and_round_trip(arch, form):
 def test_static_scene_reward_zero_and_reset():
     g = torch.Generator().manual_seed(1)
     cfg = _cfg("predictive")
-    st = pw.init_encoder(cfg, g, "cpu", gabor_stage1(64, g), batch=2)
+    s1 = gabor_stage1(64, g)
+    st = pw.stack_trials([pw.init_encoder(cfg, g, "cpu", s1) for _ in range(2)])
     w = grating_windows(2, g)[0]
     u = torch.zeros(2, 12)
     for _ in range(3):
@@ -75,7 +77,7 @@ def test_config_and_flops():
 def test_paper_sizes_on_random_windows(arch):
     g = torch.Generator().manual_seed(2)
     cfg = pw.EncoderConfig(architecture=arch)
-    st = pw.init_encoder(cfg, g, "cpu", gs.init_state(gs.GassomConfig(), 2, g), batch=1)
+    st = pw.init_encoder(cfg, g, "cpu", gs.init_state(gs.GassomConfig(), 2, g))
     for _ in range(2):
         out, st = pw.encode_step(cfg, st, torch.rand(1, 2, 55, 55, generator=g), torch.randn(1, 12, generator=g))
     assert out.phi_v.shape == (1, 512) and torch.isfinite(out.phi_v).all() and out.reward.item() < 0

@@ -49,7 +49,8 @@ def test_batched_equals_loop_over_nodes():
     u = torch.randn(2, 12, generator=g, dtype=torch.float64)
     fwd = pr.forward(st, p_prev, u)
     new = pr.update_predictor(cfg, st, fwd, p_prev, p, u)
-    eta = pr._step_size(cfg, p_prev, fwd.hidden, u, torch.full((2,), 0.5, dtype=torch.float64))[..., 0, 0]
+    w = torch.full((2, 2), 0.5, dtype=torch.float64)  # (B,S) env weights
+    eta = pr._step_size(cfg, p_prev, fwd.hidden, pr.per_scale_input(u, 2), w)[..., 0, 0]
     preds, ref = _loop_reference(st, p_prev, p, u, eta)
     assert torch.allclose(fwd.p_hat, preds, atol=1e-12)
     for k in ("w1", "b1", "w2", "b2"):
@@ -76,7 +77,7 @@ def test_learns_planted_rotation():
     c_hat, c_id = torch.stack(cos_hat).mean().item(), torch.stack(cos_id).mean().item()
     print(f"planted rotation: cos(p_hat, p) = {c_hat:.4f}, identity {c_id:.4f}")
     assert c_hat > 0.95 and c_hat > c_id + 0.1
-    assert torch.isfinite(st.w1).all() and int(st.step) == 1500
+    assert torch.isfinite(st.w1).all() and st.step.tolist() == [1500, 1500]
 
 
 def test_mask_skips_envs():
@@ -89,3 +90,19 @@ def test_mask_skips_envs():
     a = pr.update_predictor(cfg, st, pr.forward(st, p_prev, u), p_prev, p, u, mask)
     b = pr.update_predictor(cfg, st, pr.forward(st, p_prev[:1], u[:1]), p_prev[:1], p[:1], u[:1])
     assert torch.allclose(a.w1, b.w1, atol=1e-6) and torch.allclose(a.b2, b.b2, atol=1e-6)
+
+
+def test_scale_mask_keeps_the_other_scale_exactly():
+    """Independent trials along S: a scale without samples keeps its parameters bit for bit, the other one
+    learns exactly as when it is updated alone."""
+    g = torch.Generator().manual_seed(4)
+    cfg = pr.PredictorConfig()
+    st = pr.init_predictor(cfg, 2, 3, g)
+    p_prev, p = torch.randn(1, 2, 4, 3, 2, generator=g), torch.randn(1, 2, 4, 3, 2, generator=g)
+    u = torch.randn(1, 2, 12, generator=g)
+    mask = torch.tensor([[True, False]])
+    a = pr.update_predictor(cfg, st, pr.forward(st, p_prev, u), p_prev, p, u, mask)
+    both = pr.update_predictor(cfg, st, pr.forward(st, p_prev, u), p_prev, p, u)
+    for k in ("w1", "b1", "w2", "b2"):
+        assert torch.equal(getattr(a, k)[1], getattr(st, k)[1]) and torch.equal(getattr(a, k)[0], getattr(both, k)[0])
+    assert a.step.tolist() == [1, 0]

@@ -32,7 +32,7 @@ def test_recipe_stays_non_collapsed_on_gratings():
     assert (overlap < 0.3).all()  # random start ~2/256; collapsed runs give 0.7-0.8, unwhitened 0.4
     assert torch.allclose(st.gassom.bases.transpose(-1, -2) @ st.gassom.bases, torch.eye(2).expand(2, 16, 2, 2),
                           atol=1e-4)
-    assert int(st.cov_count) == 20 * 2 * 100 - 100 * 2  # first step is fresh (no burn-in sample)
+    assert st.cov_count.tolist() == [20 * 2 * 100 - 100 * 2] * 2  # first step is fresh (no burn-in sample)
 
 
 def test_phases_and_resets():
@@ -49,8 +49,8 @@ def test_phases_and_resets():
     assert seen == ["warmup", "warmup", "burnin", "burnin", "learn", "learn"]
     assert st.whitener.shape == (2, 8, 8) and torch.isfinite(st.whitener).all()
     assert bool(st.fresh.all())  # periodic reset after 6 = 2 x 3 iterations
-    st = s2.reset_streams(s2.replace(st, fresh=torch.zeros(2, dtype=torch.bool)), torch.tensor([False, True]))
-    assert st.fresh.tolist() == [False, True]
+    st = s2.reset_streams(s2.replace(st, fresh=torch.zeros(2, 2, dtype=torch.bool)), torch.tensor([False, True]))
+    assert st.fresh.tolist() == [[False, False], [True, True]]  # a (B,) env mask breaks every scale of the env
     assert out.posterior.shape == (2, 2, 5, 4) and torch.allclose(out.posterior.sum(-1), torch.ones(2, 2, 5))
 
 

@@ -1,14 +1,15 @@
 """End to end: a short real training run, its exact resumption, and evaluation."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
-from pursuit.config import apply_overrides
+from pursuit.config import ConfigError, apply_overrides
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train
+from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train, train_trials
 from pursuit.settings import RunConfig
 
 SHORT = [
@@ -96,3 +97,41 @@ def test_divergence_stops_with_a_clear_message_and_keeps_checkpoints(tmp_path, m
     with pytest.raises(DivergenceError, match="iteration 54: TD error became NaN"):
         train(tmp_path / "r", short_config(), progress=False)
     assert load_checkpoint(tmp_path / "r" / RESUME_FILE, kind="resume")["iteration"] == 40
+
+
+# ------------------------------------------ several trials trained together in one process (train_trials)
+def _metrics(run_dir):
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k != "it_per_s"} for r in rows]
+
+
+def _assert_same_checkpoint(a, b, kind):
+    ta, tb = dict(_tensors(load_checkpoint(a, kind=kind)["learner"])), dict(_tensors(load_checkpoint(b, kind=kind)["learner"]))
+    assert ta.keys() == tb.keys()
+    for k in ta:
+        assert torch.equal(ta[k], tb[k]), (a, k)
+
+
+def test_trials_trained_together_equal_trials_trained_alone(tmp_path):
+    cfgs = [replace(short_config(), seed=seed) for seed in (5, 6)]
+    together = [tmp_path / "together" / f"t{i}" for i in range(2)]
+    train_trials(together, cfgs, progress=False, stop_at=97)  # killed between checkpoints (last one at 80)
+    train_trials(together, resume=True, progress=False)
+    for i, cfg in enumerate(cfgs):
+        alone = train(tmp_path / "alone" / f"t{i}", cfg, progress=False)
+        assert _metrics(together[i]) == _metrics(alone)
+        evals = list_eval_checkpoints(alone)
+        assert sorted(evals) == sorted(list_eval_checkpoints(together[i])) == [0, 60, 120]
+        for it, path in evals.items():
+            _assert_same_checkpoint(list_eval_checkpoints(together[i])[it], path, "evaluation")
+        _assert_same_checkpoint(together[i] / RESUME_FILE, alone / RESUME_FILE, "resume")
+    assert _metrics(together[0]) != _metrics(together[1])  # two different trials, not one trial twice
+
+
+def test_trials_together_must_differ_only_in_the_seed(tmp_path):
+    a = short_config()
+    b = replace(a, seed=1, train=replace(a.train, iterations=60))
+    with pytest.raises(ConfigError, match="train.iterations"):
+        train_trials([tmp_path / "a", tmp_path / "b"], [a, b], progress=False)
+    with pytest.raises(ConfigError, match="distinct seeds"):
+        train_trials([tmp_path / "c", tmp_path / "d"], [a, a], progress=False)

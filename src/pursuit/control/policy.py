@@ -105,11 +105,25 @@ def actor_forward(cfg: ActorConfig, theta: Tensor, phi_v: Tensor, phi_p: Tensor)
         phi_p: (B, n_proprio) normalised proprioceptive features.
     """
     w = ActorLayout.of(cfg).views(theta)
-    h1 = torch.tanh(torch.einsum("bi,bkih->bkh", phi_v, w["W1"]) + w["b1"])
-    g1 = torch.tanh(torch.einsum("bi,bkih->bkh", phi_p, w["W3"]) + w["b3"])
-    g2 = torch.tanh(torch.einsum("bkh,bkhj->bkj", g1, w["W4"]) + w["b4"])
-    z = torch.einsum("bkh,bkha->bka", h1, w["W2"]) + torch.einsum("bkh,bkha->bka", g2, w["W5"]) + w["b_out"]
+    h1 = torch.tanh(_row_times(phi_v[:, None, :], w["W1"]) + w["b1"])
+    g1 = torch.tanh(_row_times(phi_p[:, None, :], w["W3"]) + w["b3"])
+    g2 = torch.tanh(_row_times(g1, w["W4"]) + w["b4"])
+    z = _row_times(h1, w["W2"]) + _row_times(g2, w["W5"]) + w["b_out"]
     return ActorForward(phi_v, phi_p, h1, g1, g2, torch.softmax(z / cfg.temperature, dim=-1))
+
+
+def _row_times(x: Tensor, w: Tensor) -> Tensor:
+    """x (B,2,i) (or (B,1,i), shared by both axes) times w (B,2,i,j) -> (B,2,j), per trial and axis.
+
+    A product and a sum, not a matmul or einsum: batched GEMMs may round a batch element differently depending on
+    its position in the batch, so a trial's result would depend on the trials beside it; the elementwise product
+    and a reduction over i give every (trial, axis) the same arithmetic as when it runs alone."""
+    return (x[..., :, None] * w).sum(-2)
+
+
+def _times_col(w: Tensor, v: Tensor) -> Tensor:
+    """w (B,2,h,j) times v (B,2,j) -> (B,2,h), per trial and axis (see :func:`_row_times`)."""
+    return (w * v[..., None, :]).sum(-1)
 
 
 def log_prob_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, actions: Tensor) -> Tensor:
@@ -132,13 +146,13 @@ def log_prob_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, action
     g["b_out"].copy_(dz)
     g["W2"].copy_(fwd.h1[..., :, None] * dz[..., None, :])
     g["W5"].copy_(fwd.g2[..., :, None] * dz[..., None, :])
-    dh1 = torch.einsum("bkha,bka->bkh", w["W2"], dz) * (1 - fwd.h1**2)
+    dh1 = _times_col(w["W2"], dz) * (1 - fwd.h1**2)
     g["b1"].copy_(dh1)
     g["W1"].copy_(fwd.phi_v[:, None, :, None] * dh1[..., None, :])
-    dg2 = torch.einsum("bkha,bka->bkh", w["W5"], dz) * (1 - fwd.g2**2)
+    dg2 = _times_col(w["W5"], dz) * (1 - fwd.g2**2)
     g["b4"].copy_(dg2)
     g["W4"].copy_(fwd.g1[..., :, None] * dg2[..., None, :])
-    dg1 = torch.einsum("bkhj,bkj->bkh", w["W4"], dg2) * (1 - fwd.g1**2)
+    dg1 = _times_col(w["W4"], dg2) * (1 - fwd.g1**2)
     g["b3"].copy_(dg1)
     g["W3"].copy_(fwd.phi_p[:, None, :, None] * dg1[..., None, :])
     return psi

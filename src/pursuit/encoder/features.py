@@ -62,18 +62,20 @@ class NormConfig(Validated):
 
 @dataclass
 class NormState:
-    """Running statistics: mean (D,), var (D,), count () int64 (samples seen, envs counted one by one)."""
+    """Running statistics, shared by a batch: mean (D,), var (D,), count () int64 (samples seen, envs counted one
+    by one); or one set per trial (:func:`init_norm` with ``n_trials``): mean (B, D), var (B, D), count (B,)."""
 
     mean: Tensor
     var: Tensor
     count: Tensor
 
 
-def init_norm(dim: int, device: str | torch.device = "cpu") -> NormState:
-    """Empty statistics for a D-dimensional feature."""
+def init_norm(dim: int, device: str | torch.device = "cpu", n_trials: int | None = None) -> NormState:
+    """Empty statistics for a D-dimensional feature: shared by the rows of a batch, or one set per trial."""
+    lead = () if n_trials is None else (n_trials,)
     return NormState(
-        mean=torch.zeros(dim, device=device), var=torch.ones(dim, device=device),
-        count=torch.zeros((), dtype=torch.int64, device=device),
+        mean=torch.zeros(*lead, dim, device=device), var=torch.ones(*lead, dim, device=device),
+        count=torch.zeros(lead, dtype=torch.int64, device=device),
     )
 
 
@@ -81,10 +83,17 @@ def update_norm(cfg: NormConfig, st: NormState, x: Tensor) -> NormState:
     """Fold a batch x (B, D) into the statistics with rate max(1/n, kappa) per sample (exact mean at first).
 
     The B rows are applied as one step with the batch mean (rate min(1, B·rate)), which equals the per-sample
-    rule when the rate is 1/n.
+    rule when the rate is 1/n. Per-trial statistics (mean (B, D)) take one sample per trial instead.
     """
     if not cfg.learn:
         return st
+    if st.mean.dim() == 2:  # one trial per row: the single-sample rule of the shared case, row by row
+        n = st.count + 1
+        rate = torch.clamp(1.0 / n.to(x.dtype), min=min(1.0, cfg.rate_floor))[:, None]
+        diff = x - st.mean
+        var = (1 - rate) * st.var + rate * (0.0 + (1 - rate) * diff.square())
+        var = torch.where((st.count == 0)[:, None], torch.zeros_like(var), var)
+        return NormState(mean=st.mean + rate * diff, var=var, count=n)
     b = x.shape[0]
     n = st.count + b
     rate = torch.clamp(b / n.to(x.dtype), min=min(1.0, b * cfg.rate_floor))
@@ -100,7 +109,8 @@ def update_norm(cfg: NormConfig, st: NormState, x: Tensor) -> NormState:
 def normalise(cfg: NormConfig, st: NormState, x: Tensor) -> Tensor:
     """Guarded z-score of x (B, D): (x - mean)/sqrt(var + eps), clipped to +-clip, 0 during the warm-up."""
     z = ((x - st.mean) / (st.var + cfg.eps).sqrt()).clamp(-cfg.clip, cfg.clip)
-    return torch.where(st.count >= cfg.warmup, z, torch.zeros_like(z))
+    count = st.count[:, None] if st.count.dim() == 1 else st.count
+    return torch.where(count >= cfg.warmup, z, torch.zeros_like(z))
 
 
 def proprio_features(cfg: NormConfig, st: NormState, raw: Tensor) -> tuple[Tensor, Tensor, NormState]:

@@ -84,7 +84,8 @@ class GassomState:
             no copies; any layout is accepted as input (only speed differs).
         log_trans: (S,N,N) float32, log a_ij; row i = previous node, column j = next node (row-stochastic A).
         trans_stats: (S,N,N) float32, online-EM sufficient statistics (joint two-slice mass; §3.6).
-        step: () int64, number of updates applied (drives the schedules of §3.5).
+        step: (S,) int64, updates applied per scale (drives the schedules of §3.5). Per scale because the S
+            axis also holds independent trials (:mod:`pursuit.encoder.trials`), which may skip different steps.
     """
 
     bases: Tensor
@@ -133,21 +134,23 @@ def orthonormalise(b: Tensor) -> Tensor:
     computed with one Gram pass and one K×K-times-rows pass instead of 2K strided passes. Its float32
     orthogonality error grows like eps·cond(B)², so a second sweep runs when the input was far from
     orthonormal (max |BᵀB − I| > 0.05; never for the small steps of normal learning, which keep cond ≈ 1).
+    The second sweep is applied per node, so a node's result never depends on the other nodes (or trials).
     The result is a transposed view of a contiguous (...,K,D) tensor (see :class:`GassomState`)."""
-    rows, far = _chol_qr_rows(b.transpose(-1, -2))  # (...,K,D)
-    if far:
-        rows, _ = _chol_qr_rows(rows)
+    rows, far = _chol_qr_rows(b.transpose(-1, -2))  # (...,K,D), far (...)
+    if bool(far.any()):
+        again, _ = _chol_qr_rows(rows)
+        rows = torch.where(far[..., None, None], again, rows)
     return rows.transpose(-1, -2)
 
 
-def _chol_qr_rows(rows: Tensor) -> tuple[Tensor, bool]:
+def _chol_qr_rows(rows: Tensor) -> tuple[Tensor, Tensor]:
     """One Cholesky-QR sweep on (...,K,D) row vectors: rows ← L⁻¹ rows with L Lᵀ = rows rowsᵀ.
 
-    Returns the new rows and whether the input Gram matrix was far from the identity."""
+    Returns the new rows and (...) bool: whether each input Gram matrix was far from the identity."""
     k = rows.shape[-2]
     gram = rows @ rows.transpose(-1, -2)  # (...,K,K)
     eye = torch.eye(k, dtype=rows.dtype, device=rows.device)
-    far = bool((gram - eye).abs().amax() > 0.05) if gram.numel() else False
+    far = (gram - eye).abs().amax(dim=(-2, -1)) > 0.05
     # a tiny jitter keeps Cholesky defined for (near-)degenerate columns; normal inputs are unaffected
     jitter = 1e-12 + 1e-7 * gram.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None]
     if k == 2:  # closed-form L⁻¹ (batched LAPACK costs more than the arithmetic for 2 x 2 blocks)
@@ -190,7 +193,7 @@ def init_state(
     else:
         a = torch.full((s, n, n), 1.0 / n, device=device)
     return GassomState(
-        bases=bases, log_trans=a.log(), trans_stats=a / n, step=torch.zeros((), dtype=torch.int64, device=device)
+        bases=bases, log_trans=a.log(), trans_stats=a / n, step=torch.zeros(s, dtype=torch.int64, device=device)
     )
 
 
@@ -265,7 +268,7 @@ def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor
 def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
     """Learning rate λ(n) = λ_A e^{−n/T_λ} + λ_C and neighbourhood σ_h(n) = σ_A e^{−n/T_σ} + σ_C (§3.5).
 
-    Tensor arithmetic (no host sync on a GPU). Returns two 0-d float32 tensors."""
+    Tensor arithmetic (no host sync on a GPU). Returns two float32 tensors shaped like ``step`` ((S,) per scale)."""
     n = step.to(torch.float32)
     lr = cfg.lr0 * torch.exp(-n / cfg.lr_tau) + cfg.lr_min
     sig = cfg.sigma_h0 * torch.exp(-n / cfg.sigma_h_tau) + cfg.sigma_h_min
@@ -273,16 +276,19 @@ def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tensor:
-    """Per-sample node weights h (B,S,P,N) from posteriors (B,S,P,N): un-normalised lattice Gaussian, 1 at the
-    winner (GASSOM code convention, §3.4); hard: h = G[argmax γ̂] (eq. 2.33), soft: h = γ̂ G (eq. 2.34)."""
+    """Per-sample node weights h (B,S,P,N) from posteriors (B,S,P,N) and σ_h (S,): un-normalised lattice Gaussian,
+    1 at the winner (GASSOM code convention, §3.4); hard: h = G[argmax γ̂] (eq. 2.33), soft: h = γ̂ G (eq. 2.34)."""
     _, idx, d2 = _lattice_dist2(cfg.n_nodes, str(posterior.device))  # one exp per distinct squared distance
-    arg = -d2 / (2.0 * sigma_h**2)
+    s = posterior.shape[1]
+    arg = -d2 / (2.0 * sigma_h.reshape(-1, 1).expand(s, 1) ** 2)  # (S,L)
     # weights < e^-60 become 0 (~1e-18 ulp of a basis entry): float32 denormals (σ_h ≈ 0.3) slow every later pass
     table = torch.exp(arg.clamp_min(_LOG_TINY)).masked_fill_(arg < _LOG_TINY, 0.0)
     if cfg.winner == "soft":
-        return posterior @ table.take(idx)  # G (N,N), symmetric
+        return posterior @ table[:, idx]  # G (S,N,N), symmetric
     win = posterior.argmax(-1)  # (B,S,P)
-    return table.take(idx.index_select(0, win.flatten())).view(*win.shape, -1)  # G[c] row per sample
+    rows = idx.index_select(0, win.flatten()).view(*win.shape, -1)  # (B,S,P,N) indexes into each scale's table
+    offset = torch.arange(s, device=rows.device).mul_(table.shape[1]).view(1, s, 1, 1)
+    return table.take(rows + offset)  # G[c] row per sample
 
 
 def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Tensor, lr: Tensor) -> Tensor:
@@ -301,7 +307,7 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
         w = w / (b * p)
     elif cfg.step_rule == "per_node":  # TUNING §9.4 (2): move each node towards the mean of its own samples
         w = w / hs.sum(1, keepdim=True).clamp_min(1.0)
-    wc = (lr * w)[..., None] * pc  # (S,BP,N,K), λ folded in
+    wc = (lr.reshape(-1, 1, 1) * w)[..., None] * pc  # (S,BP,N,K), λ (S,) folded in
     xs = x.transpose(0, 1).reshape(s, b * p, d)
     xp = torch.bmm(wc.reshape(s, b * p, n * k).transpose(1, 2), xs).view(s * n, k, d)  # λ Σ W p xᵀ
     m = torch.bmm(  # λ M_i, one (K x BP)(BP x K) product per (s, n)
@@ -339,6 +345,7 @@ def update(
     proj: Tensor,
     posterior: Tensor,
     prev_belief: Tensor | None = None,
+    scale_mask: Tensor | None = None,
 ) -> GassomState:
     """One online learning step [NECO eq. 2.33 (hard) / 2.34 (soft), ALGORITHMS §3.4, §3.6, §3.9].
 
@@ -353,6 +360,9 @@ def update(
         posterior: (B,S,P,N) = filter(...) for this x.
         prev_belief: (B,S,P,N) the posteriors fed to ``filter`` (γ̂(t−1)); None after a reset, which skips the
             transition update ("do not update on the first step after a reset", §3.6).
+        scale_mask: (S,) bool, the scales that learn; the others keep their state and step exactly (None = all).
+            The update is computed for every scale and the others' results are dropped, so that a scale's
+            result never depends on the other scales (trials held along S, :mod:`pursuit.encoder.trials`).
 
     Returns:
         A new GassomState.
@@ -363,7 +373,13 @@ def update(
     log_trans, stats = state.log_trans, state.trans_stats
     if cfg.prior == "learned" and prev_belief is not None and cfg.trans_lr > 0:
         log_trans, stats = _transition_step(cfg, state, prev_belief, posterior)
-    return replace(state, bases=bases, log_trans=log_trans, trans_stats=stats, step=state.step + 1)
+    if scale_mask is None:
+        return replace(state, bases=bases, log_trans=log_trans, trans_stats=stats, step=state.step + 1)
+    m = scale_mask.view(-1, 1, 1)
+    rows = torch.where(m[..., None], bases.transpose(-1, -2), state.bases.transpose(-1, -2))  # keep the row layout
+    return replace(
+        state, bases=rows.transpose(-1, -2), log_trans=torch.where(m, log_trans, state.log_trans),
+        trans_stats=torch.where(m, stats, state.trans_stats), step=state.step + scale_mask.to(state.step.dtype))
 
 
 def transition(state: GassomState) -> Tensor:
@@ -400,7 +416,7 @@ def load_state(d: dict[str, Tensor], device: str | torch.device | None = None) -
         bases=bases.to(torch.float32),
         log_trans=log_trans,
         trans_stats=stats,
-        step=mv(d["step"]).to(torch.int64).reshape(()),
+        step=mv(d["step"]).to(torch.int64).reshape(-1).expand(s).clone(),  # files before 0.2 hold one count
     )
 
 

@@ -9,6 +9,11 @@ The reward (Eq. 11-12) always comes from stage 1, so it is the same for all thre
 
 The proprioceptive normalisation (phi_p and the predictor input u) lives in :mod:`pursuit.encoder.features`;
 ``encode_step`` receives the already normalised u.
+
+Independent trials: the leading dimension B of ``encode_step`` holds B independent trials, each with its own
+learned parameters. Every learned part already keeps one independent map per scale along its S axis, so B trials
+are held as B·S "scales" ((B·S, ...) parameters, (1, B·S, ...) streams; :func:`stack_trials`, :func:`select_trial`).
+Each trial's arithmetic is then the same as when it runs alone, and so is its result, bit for bit on a CPU.
 """
 
 from __future__ import annotations
@@ -67,14 +72,16 @@ def stage2_config(cfg: EncoderConfig) -> s2.Stage2Config:
 class EncoderState:
     """Everything the encoder learns or carries between iterations (plain tensors; see :func:`state_dict`).
 
+    Shapes are for B trials held along the scale axis (module docstring): S' = B·S.
+
     Attributes:
-        stage1: fixed stage-1 GASSOM, bases (S,N,100,2).
-        p_prev: (B,S,P,N,2) stage-1 projections p_1(t-1).
-        x_prev: (B,S,P,100) patches x_1(t-1) (the sparse pathway codes patch pairs).
+        stage1: fixed stage-1 GASSOM, bases (S',N,100,2) (the same bases repeated per trial).
+        p_prev: (1,S',P,N,2) stage-1 projections p_1(t-1).
+        x_prev: (1,S',P,100) patches x_1(t-1) (the sparse pathway codes patch pairs).
         fresh: (B,) bool, the image stream just broke: no reward, no learning, p(t-1) := p(t) on the next step.
         it: () int64 iterations encoded.
-        predictor, stage2, sparse: the parts the architecture uses (None otherwise).
-        stage2_lift: (S,1024,198) orthonormal V of the span form (x2/|x2| = y·Vᵀ, B_1024 = V·B_198), else None.
+        predictor, stage2, sparse: the parts the architecture uses (None otherwise), S' maps each.
+        stage2_lift: (S',1024,198) orthonormal V of the span form (x2/|x2| = y·Vᵀ, B_1024 = V·B_198), else None.
     """
 
     stage1: gs.GassomState
@@ -89,25 +96,24 @@ class EncoderState:
 
 
 class EncoderOutput(NamedTuple):
-    """One iteration's results for B envs."""
+    """One iteration's results for B trials."""
 
     phi_v: Tensor  # (B, 512) visual features (Eq. 5-6; sparse: mean squared MP coefficients)
     reward: Tensor  # (B,) r(t) (Eq. 11-12), 0 where ``valid`` is False
     valid: Tensor  # (B,) bool, False on the first step after a reset (no reward, no learning)
-    diagnostics: dict[str, Tensor]  # per-scale (S,) scalars: pred_gain, s2_entropy, s2_switch_rate, ...
+    diagnostics: dict[str, Tensor]  # (B, S) per trial and scale: pred_gain, s2_entropy, s2_switch_rate, ...
 
 
 def init_encoder(
     cfg: EncoderConfig, gen: torch.Generator, device: str | torch.device = "cpu",
-    stage1_state: gs.GassomState | None = None, batch: int = 1,
+    stage1_state: gs.GassomState | None = None,
 ) -> EncoderState:
-    """Fresh encoder for ``batch`` envs around a fixed stage 1.
+    """Fresh encoder of one trial around a fixed stage 1 (several: :func:`stack_trials` of several).
 
     Args:
         cfg: encoder settings.
-        gen: torch generator on ``device`` (stream ``encoder.init``).
+        gen: torch generator on ``device`` (stream ``encoder.init`` of the trial's seed).
         stage1_state: pre-trained stage-1 GASSOM (S=2, D=100); None loads the shipped bases.
-        batch: B, number of envs.
     """
     if stage1_state is None:
         from pursuit.encoder.stage1 import load_shipped_bases
@@ -116,15 +122,15 @@ def init_encoder(
     s1 = gs.load_state(gs.state_dict(stage1_state), device)
     n = s1.bases.shape[1]
     st = EncoderState(
-        stage1=s1, p_prev=torch.zeros(batch, N_SCALES, N_PATCHES, n, 2, device=device),
-        x_prev=torch.zeros(batch, N_SCALES, N_PATCHES, PATCH_DIM, device=device),
-        fresh=torch.ones(batch, dtype=torch.bool, device=device), it=torch.zeros((), dtype=torch.int64, device=device),
+        stage1=s1, p_prev=torch.zeros(1, N_SCALES, N_PATCHES, n, 2, device=device),
+        x_prev=torch.zeros(1, N_SCALES, N_PATCHES, PATCH_DIM, device=device),
+        fresh=torch.ones(1, dtype=torch.bool, device=device), it=torch.zeros((), dtype=torch.int64, device=device),
     )
     if cfg.architecture == "sparse_coding":
         return replace(st, sparse=sc.init_sparse(cfg.sparse, N_SCALES, 2 * PATCH_DIM, gen, device))
     in_map, lift = _in_map(cfg, s1)
     dim = 4 * n if lift is None else lift.shape[-1]
-    st2 = s2.init_stage2(stage2_config(cfg), N_SCALES, dim, batch, gen, device, N_PATCHES, in_map)
+    st2 = s2.init_stage2(stage2_config(cfg), N_SCALES, dim, 1, gen, device, N_PATCHES, in_map)
     st = replace(st, stage2=st2, stage2_lift=lift)
     if cfg.architecture == "predictive":
         st = replace(st, predictor=pred.init_predictor(cfg.predictor, N_SCALES, n, gen, device))
@@ -161,7 +167,7 @@ def _in_map(cfg: EncoderConfig, s1: gs.GassomState) -> tuple[Tensor, Tensor | No
 
 
 def stage2_bases(state: EncoderState) -> Tensor:
-    """Stage-2 bases in the 1024-d x2 coordinates (S,M,1024,2) (lifted from 198-d in the span form; Fig. 5)."""
+    """Stage-2 bases in the 1024-d x2 coordinates (S',M,1024,2) (lifted from 198-d in the span form; Fig. 5)."""
     b = state.stage2.gassom.bases
     return b if state.stage2_lift is None else torch.einsum("sdr,smrk->smdk", state.stage2_lift, b)
 
@@ -172,26 +178,37 @@ def _stage2_input(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tenso
     if cfg.architecture != "predictive":
         return torch.cat([x, x_prev], dim=-1), st, {}
     fwd = pred.forward(st.predictor, p_prev, u)
-    q = torch.where(keep[:, None, None, None, None], fwd.p_hat, p)  # p_hat = p right after a reset (§4)
-    diag = {"pred_gain": torch.zeros(p.shape[1], device=p.device)}
-    if bool(keep.any()):  # gain over the envs with a real p(t-1) only
-        diag["pred_gain"] = pred.prediction_gain(fwd.p_hat[keep], p_prev[keep], p[keep])
+    q = torch.where(keep[:, :, None, None, None], fwd.p_hat, p)  # p_hat = p right after a reset (§4)
+    diag = {"pred_gain": pred.prediction_gain(fwd.p_hat, p_prev, p, keep)}  # streams with a real p(t-1) only
+    if bool(keep.any()):
         st = replace(st, predictor=pred.update_predictor(cfg.predictor, st.predictor, fwd, p_prev, p, u, keep))
     return torch.cat([x, q.flatten(-2)], dim=-1), st, diag
 
 
 def _visual(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tensor, p: Tensor, p_prev: Tensor,
             u: Tensor, keep: Tensor) -> tuple[Tensor, Tensor | None, EncoderState, dict[str, Tensor]]:
-    """phi_v (B,512), the optional sparse-coding reward and the updated learned parts."""
+    """phi_v (B,512), the optional sparse-coding reward and the updated learned parts, from the folded
+    (1, B·S, ...) inputs and ``keep`` (1, B·S) (module docstring)."""
+    n_trials = st.fresh.shape[0]
     if cfg.architecture == "sparse_coding":
         z = sc.patch_pairs(x, x_prev)
         out, sp = sc.sparse_step(cfg.sparse, st.sparse, z, keep)
-        r = sc.recon_reward(z, out.residual) if cfg.reward == "sc_recon" else None
-        return out.features, r, replace(st, sparse=sp), {}
+        r = sc.recon_reward(_unfold(z, n_trials), _unfold(out.residual, n_trials)) if cfg.reward == "sc_recon" else None
+        return out.features.view(n_trials, -1), r, replace(st, sparse=sp), {}
     r, st, diag = _stage2_input(cfg, st, x, x_prev, p, p_prev, u, keep)
     out2, st2 = s2.stage2_step(stage2_config(cfg), st.stage2, r, keep)
     diag.update(s2_entropy=out2.entropy, s2_switch_rate=out2.switch_rate)
-    return feat.visual_features(out2.energy), None, replace(st, stage2=st2), diag
+    return feat.visual_features(_unfold(out2.energy, n_trials)), None, replace(st, stage2=st2), diag
+
+
+def _fold(t: Tensor) -> Tensor:
+    """(B,S,...) per trial -> (1,B·S,...) trials along the scale axis (a view)."""
+    return t.reshape(1, -1, *t.shape[2:])
+
+
+def _unfold(t: Tensor, n_trials: int) -> Tensor:
+    """(1,B·S,...) -> (B,S,...) (a view)."""
+    return t.reshape(n_trials, -1, *t.shape[2:])
 
 
 def encode_step(
@@ -201,34 +218,41 @@ def encode_step(
 
     Args:
         cfg: encoder settings.
-        state: state after t-1 (not mutated).
+        state: state after t-1 (not mutated), of B trials.
         windows: (B, 2, 55, 55) float32 fine and coarse foveal windows at t (coarse already reduced to 55x55).
         u: (B, 12) normalised predictor input [theta_a, dtheta_a, theta_e, dtheta_e] at t (features.py).
 
     Returns:
         (output, new state).
     """
-    x = extract_patches(windows, cfg.patch_eps)  # (B,S,P,D)
-    p = gs.project(state.stage1, x)  # (B,S,P,N,2), Eq. 2
-    keep = ~state.fresh
-    p_prev = torch.where(keep[:, None, None, None, None], state.p_prev, p)
-    x_prev = torch.where(keep[:, None, None, None], state.x_prev, x)
-    r = feat.reward(p, p_prev)  # Eq. 11-12; exactly 0 on fresh streams
-    phi_v, r_sc, state, diag = _visual(cfg, state, x, x_prev, p, p_prev, u, keep)
+    n_trials = state.fresh.shape[0]
+    if windows.shape[0] != n_trials or u.shape[0] != n_trials:
+        raise ValueError(f"encode_step: the encoder holds {n_trials} trial(s) but got windows {tuple(windows.shape)} "
+                         f"and u {tuple(u.shape)} (one row per trial)")
+    x = _fold(extract_patches(windows, cfg.patch_eps))  # (1,B·S,P,D)
+    p = gs.project(state.stage1, x)  # (1,B·S,P,N,2), Eq. 2
+    keep = ~state.fresh  # (B,)
+    keep_streams = keep.repeat_interleave(N_SCALES)[None]  # (1,B·S)
+    p_prev = torch.where(keep_streams[:, :, None, None, None], state.p_prev, p)
+    x_prev = torch.where(keep_streams[:, :, None, None], state.x_prev, x)
+    r = feat.reward(_unfold(p, n_trials), _unfold(p_prev, n_trials))  # (B,) Eq. 11-12; exactly 0 on fresh streams
+    u_streams = _fold(u[:, None, :].expand(-1, N_SCALES, -1))  # (1,B·S,12)
+    phi_v, r_sc, state, diag = _visual(cfg, state, x, x_prev, p, p_prev, u_streams, keep_streams)
     if r_sc is not None:
         r = torch.where(keep, r_sc, torch.zeros_like(r_sc))
     new = replace(state, p_prev=p, x_prev=x, fresh=torch.zeros_like(keep), it=state.it + 1)
+    diag = {k: v.view(n_trials, N_SCALES) for k, v in diag.items()}
     return EncoderOutput(phi_v=phi_v, reward=r, valid=keep, diagnostics=diag), new
 
 
 def reset_streams(state: EncoderState, mask: Tensor) -> EncoderState:
-    """Break the image stream of envs ``mask`` (B,) bool (texture change, eye reset, session switch; every 500 it.).
+    """Break the image stream of trials ``mask`` (B,) bool (texture change, eye reset, session switch; every 500 it.).
 
     Their next step gives no reward, learns nothing, uses p(t-1) := p(t), and restarts the stage-2 HMM beliefs.
     """
     st = replace(state, fresh=state.fresh | mask)
     if st.stage2 is not None:
-        st = replace(st, stage2=s2.reset_streams(st.stage2, mask))
+        st = replace(st, stage2=s2.reset_streams(st.stage2, mask.repeat_interleave(N_SCALES)[None]))
     return st
 
 
@@ -239,9 +263,9 @@ def encoder_report(cfg: EncoderConfig, state: EncoderState) -> dict[str, Any]:
     if state.stage2 is not None:
         rep.update({f"s2_{k}": v for k, v in s2.stage2_report(stage2_config(cfg), state.stage2).items()})
     if state.predictor is not None:
-        rep["pred_step"] = int(state.predictor.step)
+        rep["pred_step"] = state.predictor.step.view(-1, N_SCALES)[:, 0].tolist()
     if state.sparse is not None:
-        rep["sparse_step"] = int(state.sparse.step)
+        rep["sparse_step"] = state.sparse.step.view(-1, N_SCALES)[:, 0].tolist()
     return rep
 
 
@@ -262,14 +286,82 @@ def load_state(d: dict[str, Any], device: str | torch.device | None = None) -> E
 
     top = {k: mv(v) for k, v in d.items() if isinstance(v, Tensor)}
     st = EncoderState(stage1=gs.load_state(d["stage1"], device), **top)
+    n_scales = st.stage1.bases.shape[0]
+
+    def per_scale(t: Tensor) -> Tensor:  # files written before the trial axis hold one counter for all scales
+        return t.reshape(-1).expand(n_scales).clone() if t.numel() == 1 and n_scales > 1 else t
+
     if "predictor" in d:
-        st = replace(st, predictor=pred.PredictorState(**{k: mv(v) for k, v in d["predictor"].items()}))
+        t = {k: mv(v) for k, v in d["predictor"].items()}
+        st = replace(st, predictor=pred.PredictorState(**{**t, "step": per_scale(t["step"])}))
     if "sparse" in d:
-        st = replace(st, sparse=sc.SparseState(**{k: mv(v) for k, v in d["sparse"].items()}))
+        t = {k: mv(v) for k, v in d["sparse"].items()}
+        st = replace(st, sparse=sc.SparseState(**{**t, "step": per_scale(t["step"])}))
     if "stage2" in d:
         t2 = {k: mv(v) for k, v in d["stage2"].items() if isinstance(v, Tensor)}
+        fresh = t2["fresh"]
+        t2.update(cov_count=per_scale(t2["cov_count"]),
+                  fresh=fresh[:, None].expand(-1, n_scales).clone() if fresh.dim() == 1 else fresh)
         st = replace(st, stage2=s2.Stage2State(gassom=gs.load_state(d["stage2"]["gassom"], device), **t2))
     return st
+
+
+# Trials along the scale axis (module docstring). Each field is held either along a folded axis, N_SCALES entries
+# per trial ("scale", with the axis), along a trial axis, one entry per trial ("trial"), or shared by all trials
+# (counters that advance in lock step, and the empty placeholders of unused parts).
+_TRIAL_LAYOUT: dict[type, dict[str, tuple[str, int]]] = {
+    EncoderState: {"p_prev": ("scale", 1), "x_prev": ("scale", 1), "fresh": ("trial", 0), "it": ("shared", 0)},
+    s2.Stage2State: {"belief": ("scale", 1), "fresh": ("scale", 1), "it": ("shared", 0)},
+}
+
+
+def _layout(obj: Any, name: str, value: Tensor) -> tuple[str, int]:
+    if value.numel() == 0:
+        return "shared", 0
+    return _TRIAL_LAYOUT.get(type(obj), {}).get(name, ("scale", 0))
+
+
+def stack_trials(states: list[Any]) -> Any:
+    """B single-trial encoder states (or any of their parts) as one state of B trials (module docstring).
+
+    The trials must be at the same iteration (the shared counters must agree)."""
+    first = states[0]
+    out = {}
+    for f in fields(first):
+        values = [getattr(st, f.name) for st in states]
+        if values[0] is None:
+            out[f.name] = None
+        elif is_dataclass(values[0]):
+            out[f.name] = stack_trials(values)
+        else:
+            kind, axis = _layout(first, f.name, values[0])
+            if kind == "shared":
+                if any(not torch.equal(v, values[0]) for v in values[1:]):
+                    raise ValueError(f"stack_trials: the trials differ in {type(first).__name__}.{f.name} "
+                                     f"({[v.tolist() if v.numel() < 8 else tuple(v.shape) for v in values]}); "
+                                     "trials run together must be at the same iteration")
+                out[f.name] = values[0]
+            elif not values[0].is_contiguous() and values[0].transpose(-1, -2).is_contiguous():
+                out[f.name] = torch.cat([v.transpose(-1, -2) for v in values], dim=axis).transpose(-1, -2)  # bases
+            else:
+                out[f.name] = torch.cat(values, dim=axis)
+    return type(first)(**out)
+
+
+def select_trial(state: Any, index: int) -> Any:
+    """Trial ``index`` of a state of B trials as a single-trial state (copies, so it can be saved alone)."""
+    out = {}
+    for f in fields(state):
+        value = getattr(state, f.name)
+        if value is None:
+            out[f.name] = None
+        elif is_dataclass(value):
+            out[f.name] = select_trial(value, index)
+        else:
+            kind, axis = _layout(state, f.name, value)
+            size = {"scale": N_SCALES, "trial": 1}.get(kind)
+            out[f.name] = value.clone() if size is None else value.narrow(axis, index * size, size).clone()
+    return type(state)(**out)
 
 
 def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
@@ -295,9 +387,8 @@ def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
 
 __all__ = [
     "EncoderConfig", "EncoderOutput", "EncoderState", "bench_encoder", "encode_step", "encoder_flops", "encoder_report",
-    "init_encoder",
-    "load_state", "matmul_gflops", "stage2_bases",
-    "reset_streams", "stage2_config", "state_dict",
+    "init_encoder", "load_state", "matmul_gflops", "reset_streams", "select_trial", "stack_trials", "stage2_bases",
+    "stage2_config", "state_dict",
 ]
 
 
@@ -321,7 +412,7 @@ def _time_ms(fn, n_iter: int, device: torch.device) -> float:
 
 def _learning_state(cfg: EncoderConfig, gen: torch.Generator, device: torch.device) -> EncoderState:
     """A random-stage-1 encoder already in the stage-2 learning phase (identity whitener), for timing."""
-    st = init_encoder(cfg, gen, device, gs.init_state(gs.GassomConfig(), N_SCALES, gen, device), batch=1)
+    st = init_encoder(cfg, gen, device, gs.init_state(gs.GassomConfig(), N_SCALES, gen, device))
     st = replace(st, fresh=torch.zeros_like(st.fresh))
     if st.stage2 is not None:
         c2 = stage2_config(cfg)

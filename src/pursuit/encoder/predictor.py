@@ -28,7 +28,7 @@ class PredictorConfig(Validated):
     step_rule: Literal["per_node", "global", "plain"] = param(
         "per_node",
         doc="per_node: eta0/(2 mean_i|p_n(t-1)|^2 (1+|h|^2+|u|^2)) (TUNING §10.2, stable); "
-        "global: eta0/(2 mean|p(t-1)|^2) (diverged with the better stage 1); plain: eta0",
+        "global: eta0/(2 mean|p(t-1)|^2) per scale (diverged with the better stage 1); plain: eta0",
     )
     eta0: float = param(0.3, low=0.0, doc="base SGD step (0.3 for per_node, 0.1 global, 0.05 plain)")
     power_floor: float = param(1e-6, low=0.0, low_open=True, doc="floor of 2 mean|p(t-1)|^2 in the step divisor")
@@ -46,7 +46,7 @@ class PredictorState:
         b1: (S, N, H) hidden biases.
         w2: (S, N, H, 4) hidden -> output weights.
         b2: (S, N, 4) output biases; identity [1, 0, 0, 1] at init, so M starts as "no image motion".
-        step: () int64 number of updates taken.
+        step: (S,) int64 number of updates taken per scale (the S axis may hold independent trials).
     """
 
     w1: Tensor
@@ -81,7 +81,7 @@ def init_predictor(
     b2 = torch.tensor(_IDENTITY_2X2, device=device).expand(s, n, 4).clone()
     return PredictorState(
         w1=w1, b1=torch.zeros(s, n, h, device=device), w2=w2, b2=b2,
-        step=torch.zeros((), dtype=torch.int64, device=device),
+        step=torch.zeros(s, dtype=torch.int64, device=device),
     )
 
 
@@ -101,13 +101,19 @@ def forward(state: PredictorState, p_prev: Tensor, u: Tensor) -> PredictorForwar
     Args:
         state: network parameters.
         p_prev: (B, S, P, N, 2) stage-1 projections p_1(t-1).
-        u: (B, I) normalised proprioceptive input at t.
+        u: (B, I) normalised proprioceptive input at t, or (B, S, I) one per scale (independent trials along S).
     """
-    hidden = torch.tanh(torch.einsum("bi,snih->bsnh", u, state.w1) + state.b1)  # (B,S,N,H)
+    u = per_scale_input(u, state.w1.shape[0])
+    hidden = torch.tanh(torch.einsum("bsi,snih->bsnh", u, state.w1) + state.b1)  # (B,S,N,H)
     out = torch.einsum("bsnh,snho->bsno", hidden, state.w2) + state.b2  # (B,S,N,4)
     mat = out.unflatten(-1, (2, 2))  # (B,S,N,2,2), row-major [[alpha, beta], [gamma, delta]]
     p_hat = _apply_2x2(out, p_prev)
     return PredictorForward(p_hat=p_hat, hidden=hidden, mat=mat)
+
+
+def per_scale_input(u: Tensor, n_scales: int) -> Tensor:
+    """The predictor input as (B, S, I): a (B, I) input is shared by the S scales of its env."""
+    return u[:, None, :].expand(-1, n_scales, -1) if u.dim() == 2 else u
 
 
 def predict(state: PredictorState, p_prev: Tensor, u: Tensor) -> Tensor:
@@ -117,6 +123,7 @@ def predict(state: PredictorState, p_prev: Tensor, u: Tensor) -> Tensor:
 
 def _step_size(cfg: PredictorConfig, p_prev: Tensor, hidden: Tensor, u: Tensor, w: Tensor) -> Tensor:
     """Step per network, shape (S, N, 1, 1) broadcastable onto every parameter (TUNING §9.5, §10.2).
+    w (B,S): env weights of the mean per scale; u (B,S,I).
 
     The loss is quadratic in M with curvature 2 mean_i p pᵀ; dividing by its trace (and by the squared norms of the
     layer inputs, as normalised LMS does) makes the step scale-free, so the tiny stage-1 projections (|p|^2 ~ 0.02)
@@ -126,12 +133,12 @@ def _step_size(cfg: PredictorConfig, p_prev: Tensor, hidden: Tensor, u: Tensor, 
         shape = (p_prev.shape[1], p_prev.shape[3], 1, 1)  # (S,N,1,1)
         return torch.full(shape, cfg.eta0, device=p_prev.device, dtype=p_prev.dtype)
     q0, q1 = p_prev[..., 0], p_prev[..., 1]
-    power = (w[:, None, None] * (q0 * q0 + q1 * q1).sum(2)).sum(0) / p_prev.shape[2]  # (S,N) env-weighted
+    power = (w[:, :, None] * (q0 * q0 + q1 * q1).sum(2)).sum(0) / p_prev.shape[2]  # (S,N) env-weighted
     if cfg.step_rule == "global":
-        power = power.mean().expand_as(power)
+        power = power.mean(-1, keepdim=True).expand_as(power)  # per scale: trials along S stay independent
         return (cfg.eta0 / (2 * power).clamp_min(cfg.power_floor))[..., None, None]
-    h2 = torch.einsum("b,bsnh->sn", w, hidden.square())
-    u2 = (w * u.square().sum(-1)).sum()
+    h2 = torch.einsum("bs,bsnh->sn", w, hidden.square())
+    u2 = (w * u.square().sum(-1)).sum(0)[:, None]  # (S,1)
     eta = cfg.eta0 / ((2 * power).clamp_min(cfg.power_floor) * (1 + h2 + u2))
     return eta[..., None, None]
 
@@ -149,33 +156,37 @@ def update_predictor(
         state: parameters used to compute ``fwd``.
         fwd: :func:`forward` output at t.
         p_prev, p: (B, S, P, N, 2) projections p_1(t-1) and p_1(t).
-        u: (B, I) input used in ``fwd``.
-        mask: (B,) bool, envs allowed to learn (False on the first step after a reset); None = all.
+        u: (B, I) or (B, S, I) input used in ``fwd``.
+        mask: (B,) bool envs or (B, S) bool streams allowed to learn (False on the first step after a reset);
+            None = all. A scale without any allowed env keeps its parameters and step exactly.
 
     Returns:
         New state (the input is not modified).
     """
     if not cfg.learn:
         return state
-    b, _, n_p = p.shape[:3]
-    w = torch.ones(b, device=p.device, dtype=p.dtype) if mask is None else mask.to(p.dtype)
-    w = w / w.sum().clamp_min(1.0)  # (B,) env weights of the mean gradient
+    b, s, n_p = p.shape[:3]
+    u = per_scale_input(u, s)
+    w = torch.ones(b, s, device=p.device, dtype=p.dtype) if mask is None else mask.to(p.dtype)
+    w = w[:, None].expand(-1, s) if w.dim() == 1 else w
+    learns = w.sum(0) > 0  # (S,)
+    w = w / w.sum(0).clamp_min(1.0)  # (B,S) env weights of the mean gradient, per scale
     err = fwd.p_hat - p  # (B,S,P,N,2)
     e0, e1, q0, q1 = err[..., 0], err[..., 1], p_prev[..., 0], p_prev[..., 1]  # (B,S,P,N) each
     g_mat = torch.stack([(e0 * q0).sum(2), (e0 * q1).sum(2), (e1 * q0).sum(2), (e1 * q1).sum(2)], -1)
     g_mat = g_mat * (2.0 / n_p)  # dL/dM = (2/P) Σ_i e_i p_i(t-1)ᵀ, row-major (B,S,N,4)
-    g_w2 = torch.einsum("b,bsnh,bsno->snho", w, fwd.hidden, g_mat)
-    g_b2 = torch.einsum("b,bsno->sno", w, g_mat)
+    g_w2 = torch.einsum("bs,bsnh,bsno->snho", w, fwd.hidden, g_mat)
+    g_b2 = torch.einsum("bs,bsno->sno", w, g_mat)
     g_pre = torch.einsum("bsno,snho->bsnh", g_mat, state.w2) * (1 - fwd.hidden.square())  # back through tanh
-    g_w1 = torch.einsum("b,bi,bsnh->snih", w, u, g_pre)
-    g_b1 = torch.einsum("b,bsnh->snh", w, g_pre)
+    g_w1 = torch.einsum("bs,bsi,bsnh->snih", w, u, g_pre)
+    g_b1 = torch.einsum("bs,bsnh->snh", w, g_pre)
     eta = _step_size(cfg, p_prev, fwd.hidden, u, w)  # (S,N,1,1)
-    return replace(
-        state,
-        w1=state.w1 - eta * g_w1, b1=state.b1 - eta[..., 0] * g_b1,
-        w2=state.w2 - eta * g_w2, b2=state.b2 - eta[..., 0] * g_b2,
-        step=state.step + 1,
-    )
+    new = [state.w1 - eta * g_w1, state.b1 - eta[..., 0] * g_b1, state.w2 - eta * g_w2, state.b2 - eta[..., 0] * g_b2]
+    if not bool(learns.all()):  # a scale with no sample keeps its exact parameters (the step there is not 0·finite)
+        old = [state.w1, state.b1, state.w2, state.b2]
+        new = [torch.where(learns.view(-1, *([1] * (o.dim() - 1))), n, o) for n, o in zip(new, old, strict=True)]
+    w1, b1, w2, b2 = new
+    return replace(state, w1=w1, b1=b1, w2=w2, b2=b2, step=state.step + learns.to(state.step.dtype))
 
 
 def cosine(a: Tensor, b: Tensor, eps: float = 1e-24) -> Tensor:
@@ -187,16 +198,21 @@ def cosine(a: Tensor, b: Tensor, eps: float = 1e-24) -> Tensor:
     return (a0 * b0 + a1 * b1) * torch.rsqrt(((a0 * a0 + a1 * a1) * (b0 * b0 + b1 * b1)).clamp_min(eps))
 
 
-def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor) -> Tensor:
+def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | None = None) -> Tensor:
     """Per-scale gain of the predictor over the identity, cos(p_hat, p) - cos(p(t-1), p) (TUNING §9.5).
 
     Args:
         p_hat, p_prev, p: (B, S, P, N, 2).
+        mask: (B, S) bool streams to average over (None = all); a scale with none gives 0.
 
     Returns:
         (S,) mean over envs, patches and nodes. Compare with a zero-input control (TUNING §10.2).
     """
-    return (cosine(p_hat, p) - cosine(p_prev, p)).mean(dim=(0, 2, 3))
+    gain = (cosine(p_hat, p) - cosine(p_prev, p)).mean(dim=(2, 3))  # (B,S)
+    if mask is None:
+        return gain.mean(0)
+    m = mask.to(gain.dtype)
+    return (gain * m).sum(0) / m.sum(0).clamp_min(1.0)
 
 
 def predictor_flops(n_scales: int, n_nodes: int, n_patches: int, n_inputs: int = 12, n_hidden: int = 25) -> int:

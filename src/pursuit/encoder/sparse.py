@@ -46,8 +46,8 @@ def init_sparse(cfg: SparseConfig, n_scales: int, dim: int, gen: torch.Generator
                 device: str | torch.device = "cpu") -> SparseState:
     """Dictionary U(-0.5, 0.5), columns normalised (AEC init); ``dim`` = 200 for two 10x10 patches."""
     d = torch.rand(n_scales, dim, cfg.n_atoms, generator=gen, device=device) - 0.5
-    return SparseState(dictionary=d / d.norm(dim=1, keepdim=True), step=torch.zeros((), dtype=torch.int64,
-                                                                                       device=device))
+    return SparseState(dictionary=d / d.norm(dim=1, keepdim=True),
+                       step=torch.zeros(n_scales, dtype=torch.int64, device=device))
 
 
 def patch_pairs(x: Tensor, x_prev: Tensor) -> Tensor:
@@ -88,7 +88,8 @@ def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,
         cfg: settings.
         st: state (not mutated).
         z: (B,S,P,D) inputs from :func:`patch_pairs`.
-        learn_mask: (B,) bool envs whose samples are learned from; None = all.
+        learn_mask: (B,) bool envs or (B,S) bool streams whose samples are learned from; None = all. A scale
+            without any keeps its dictionary and step exactly (the S axis may hold independent trials).
     """
     b, s, p, d = z.shape
     zs = z.transpose(0, 1).reshape(s, b * p, d)
@@ -99,12 +100,17 @@ def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,
                        features=coef.square().mean(dim=2).flatten(1))
     if not cfg.learn:
         return out, st
-    w = torch.ones(b, device=z.device) if learn_mask is None else learn_mask.to(z.dtype)
-    if not bool(w.any()):
+    w = torch.ones(b, s, device=z.device) if learn_mask is None else learn_mask.to(z.dtype)
+    w = w[:, None].expand(-1, s) if w.dim() == 1 else w
+    learns = w.sum(0) > 0  # (S,)
+    if not bool(learns.any()):
         return out, st
-    w = (w / (w.sum() * p)).repeat_interleave(p)  # (BP,) weights of the patch mean
-    dd = st.dictionary + cfg.lr * (r * w[:, None]).transpose(1, 2) @ a  # (S,D,K)
-    return out, replace(st, dictionary=dd / dd.norm(dim=1, keepdim=True).clamp_min(1e-12), step=st.step + 1)
+    w = (w / (w.sum(0) * p).clamp_min(1.0)).transpose(0, 1).repeat_interleave(p, dim=1)  # (S,BP) patch-mean weights
+    dd = st.dictionary + cfg.lr * (r * w[..., None]).transpose(1, 2) @ a  # (S,D,K)
+    dd = dd / dd.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    if not bool(learns.all()):
+        dd = torch.where(learns[:, None, None], dd, st.dictionary)
+    return out, replace(st, dictionary=dd, step=st.step + learns.to(st.step.dtype))
 
 
 def recon_reward(z: Tensor, residual: Tensor) -> Tensor:

@@ -162,7 +162,7 @@ def pretrain(cfg: Stage1Config, images: list[np.ndarray], seed: int, progress: b
             post = gs.filter(g, state, gs.energy(proj), belief)
             state = gs.update(g, state, x, proj, post, prev_belief=belief)
             belief = post
-            n = int(state.step)
+            n = int(state.step[0])
             if progress and n % 2000 == 0:
                 print(f"stage1 update {n}/{cfg.n_updates}  {time.perf_counter() - t0:.0f}s", flush=True)
     return state

@@ -69,9 +69,9 @@ class Stage2State:
     Attributes:
         gassom: bases (S,M,D,2), transitions (S,M,M), learning-step counter.
         belief: (B,S,P,M) HMM filtering posteriors per patch stream.
-        fresh: (B,) bool, streams just reset: the next step uses the flat prior and skips learning.
+        fresh: (B,S) bool, streams just reset: the next step uses the flat prior and skips learning.
         cov: (S,D,D) float64 sum of y yᵀ over the burn-in samples.
-        cov_count: () int64 number of burn-in samples summed.
+        cov_count: (S,) int64 number of burn-in samples summed per scale.
         in_map: (S,R,D) fixed input map A with x2 = r·A, or an empty tensor for x2 = r (R = D).
         whitener: (S,R,D) float32 A·C·W, with C the centring and W the symmetric whitening matrix, applied as
             y_w = r·whitener / |r·whitener|; an empty tensor until the burn-in ends.
@@ -116,9 +116,9 @@ def init_stage2(
     in_map = torch.zeros(0, device=device) if in_map is None else in_map.to(device=device, dtype=torch.float32)
     return Stage2State(
         gassom=g, belief=torch.full((batch, n_scales, n_patches, m), 1.0 / m, device=device),
-        fresh=torch.ones(batch, dtype=torch.bool, device=device),
+        fresh=torch.ones(batch, n_scales, dtype=torch.bool, device=device),
         cov=torch.zeros(n_scales, dim, dim, dtype=torch.float64, device=device),
-        cov_count=torch.zeros((), dtype=torch.int64, device=device),
+        cov_count=torch.zeros(n_scales, dtype=torch.int64, device=device),
         in_map=in_map, whitener=torch.zeros(0, device=device),
         it=torch.zeros((), dtype=torch.int64, device=device),
         win_counts=torch.zeros(n_scales, m, dtype=torch.int64, device=device),
@@ -134,11 +134,10 @@ def phase(cfg: Stage2Config, st: Stage2State) -> Literal["warmup", "burnin", "le
 
 
 def whitening_matrix(cov: Tensor, count: Tensor, eps: float) -> Tensor:
-    """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) (TUNING §9.4 (1)); float32 (S,D,D).
-
-    The overall scale of W is irrelevant because the whitened input is re-normalised to unit length.
+    """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) and counts (S,) (TUNING §9.4 (1));
+    float32 (S,D,D). The overall scale of W is irrelevant: the whitened input is re-normalised to unit length.
     """
-    c = cov / count.clamp_min(1).to(cov.dtype)
+    c = cov / count.clamp_min(1).to(cov.dtype).reshape(-1, 1, 1)
     lam, vec = torch.linalg.eigh(c)
     lam = lam.clamp_min(0.0)
     inv = (lam + eps * lam.amax(-1, keepdim=True) + 1e-30).rsqrt()
@@ -175,7 +174,7 @@ def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> Tensor:
     post = gassom.filter(gcfg, st.gassom, q, st.belief)
     if bool(st.fresh.any()):
         flat = gassom.filter(gcfg, st.gassom, q, None)
-        post = torch.where(st.fresh[:, None, None, None], flat, post)
+        post = torch.where(st.fresh[:, :, None, None], flat, post)
     return post
 
 
@@ -183,9 +182,9 @@ def _diagnostics(st: Stage2State, post: Tensor) -> tuple[Tensor, Tensor, Tensor]
     """Posterior entropy (S,), winner-switch rate (S,) and wins per node (S,M) of one step."""
     entropy = -(post * post.clamp_min(1e-30).log()).sum(-1).mean(dim=(0, 2))
     win = post.argmax(-1)  # (B,S,P)
-    keep = (~st.fresh).to(post.dtype)[:, None, None]
+    keep = (~st.fresh).to(post.dtype)[:, :, None]  # (B,S,1)
     switched = (win != st.belief.argmax(-1)).to(post.dtype) * keep
-    switch = switched.sum(dim=(0, 2)) / (keep.sum() * post.shape[2]).clamp_min(1.0)
+    switch = switched.sum(dim=(0, 2)) / (keep.sum(dim=(0, 2)) * post.shape[2]).clamp_min(1.0)
     s, m = post.shape[1], post.shape[-1]
     idx = win.transpose(0, 1).reshape(s, -1)  # (S,BP) winners; counted without a (B,S,P,M) one-hot
     wins = torch.zeros(s, m, dtype=torch.int64, device=post.device).scatter_add_(1, idx, torch.ones_like(idx))
@@ -193,13 +192,14 @@ def _diagnostics(st: Stage2State, post: Tensor) -> tuple[Tensor, Tensor, Tensor]
 
 
 def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, keep: Tensor) -> Stage2State:
-    """Accumulate y yᵀ over the envs in ``keep`` (B,) bool; freeze W at the last burn-in iteration."""
+    """Accumulate y yᵀ over the streams in ``keep`` (B,S) bool; freeze W at the last burn-in iteration."""
     cov, count = st.cov, st.cov_count
     if bool(keep.any()):
-        yk = y[keep].transpose(0, 1).flatten(1, 2).to(torch.float64)  # (S,BP,D)
-        cov, count = cov + yk.transpose(1, 2) @ yk, count + yk.shape[1]
+        # dropped streams become zero rows, which add exactly 0 to every scale's sum
+        yk = (y if bool(keep.all()) else y * keep[:, :, None, None]).transpose(0, 1).flatten(1, 2).double()  # (S,BP,D)
+        cov, count = cov + yk.transpose(1, 2) @ yk, count + keep.sum(0) * y.shape[2]
     whitener = st.whitener
-    if int(st.it) + 1 == cfg.warmup_it + cfg.burnin_it and int(count) > 0:
+    if int(st.it) + 1 == cfg.warmup_it + cfg.burnin_it and bool((count > 0).all()):
         w = whitening_matrix(cov, count, cfg.whiten_eps)
         if cfg.center:
             w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
@@ -217,7 +217,8 @@ def stage2_step(
         st: state at t-1 (not mutated).
         r: (B,S,P,R) raw stage-2 inputs, x2 = r·in_map (normalised here), e.g. x2 = [p(t); p_hat(t)] per
             patch (D = 1024).
-        learn_mask: (B,) bool envs whose sample may be learned from (False right after a reset); None = all.
+        learn_mask: (B,) or (B,S) bool, streams whose sample may be learned from (False right after a reset);
+            None = all.
 
     Returns:
         (output, new state). Bases change only in the learning phase, from envs that are in ``learn_mask``
@@ -230,15 +231,11 @@ def stage2_step(
     q = gassom.energy(proj)
     post = _filter(gcfg, st, q)
     entropy, switch, wins = _diagnostics(st, post)
-    keep = ~st.fresh if learn_mask is None else (~st.fresh) & learn_mask
+    keep = ~st.fresh if learn_mask is None else (~st.fresh) & _per_scale(learn_mask, st.fresh.shape[1])
     if ph == "burnin":
         st = _burnin(cfg, st, y, keep)
     elif ph == "learn" and cfg.learn and bool(keep.any()):
-        all_keep = bool(keep.all())
-        prev = None if not all_keep else st.belief  # the EM step needs a valid γ̂(t-1) for every stream
-        sel = (lambda t: t) if all_keep else (lambda t: t[keep])
-        g = gassom.update(gcfg, st.gassom, sel(y), sel(proj), sel(post), prev_belief=prev)
-        st = replace(st, gassom=g)
+        st = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep))
     it = st.it + 1
     fresh = torch.zeros_like(st.fresh)
     if cfg.belief_reset_it > 0 and int(it) % cfg.belief_reset_it == 0:
@@ -247,9 +244,32 @@ def stage2_step(
     return Stage2Output(energy=q, posterior=post, entropy=entropy, switch_rate=switch), st
 
 
+def _per_scale(mask: Tensor, n_scales: int) -> Tensor:
+    """A (B,) per-env or (B,S) per-stream bool mask as (B,S)."""
+    return mask[:, None].expand(-1, n_scales) if mask.dim() == 1 else mask
+
+
+def _learn(gcfg: gassom.GassomConfig, st: Stage2State, y: Tensor, proj: Tensor, post: Tensor,
+           keep: Tensor) -> gassom.GassomState:
+    """The GASSOM step from the streams in ``keep`` (B,S) bool.
+
+    All kept: one update with the EM step. One env (B = 1, e.g. independent trials along S): the scales that
+    are not kept are masked out, so each scale learns exactly as it would alone. Several envs with some dropped:
+    the envs with every scale kept learn, without the EM step, which needs a valid γ̂(t-1) for every stream."""
+    if bool(keep.all()):
+        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief)
+    if keep.shape[0] == 1:
+        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, scale_mask=keep[0])
+    env = keep.all(1)
+    if not bool(env.any()):
+        return st.gassom
+    return gassom.update(gcfg, st.gassom, y[env], proj[env], post[env], prev_belief=None)
+
+
 def reset_streams(st: Stage2State, mask: Tensor) -> Stage2State:
-    """Mark the streams of envs ``mask`` (B,) bool as broken: flat prior and no learning on their next step."""
-    return replace(st, fresh=st.fresh | mask)
+    """Mark the streams ``mask`` ((B,) per env or (B,S) per stream, bool) as broken: flat prior and no learning
+    on their next step."""
+    return replace(st, fresh=st.fresh | _per_scale(mask, st.fresh.shape[1]))
 
 
 def reset_window(st: Stage2State) -> tuple[Tensor, Stage2State]:

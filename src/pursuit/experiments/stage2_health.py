@@ -42,7 +42,7 @@ def stage2_health(run_cfg: Any, learner_state: Any) -> dict[str, Any]:
     return {
         "overlap": [float(v) for v in s2.mean_overlap(bases)],
         "random_overlap": bases.shape[-1] / bases.shape[2],
-        "phase": s2.phase(c2, st), "learn_step": int(st.gassom.step), "stage2_it": int(st.it),
+        "phase": s2.phase(c2, st), "learn_step": int(st.gassom.step[0]), "stage2_it": int(st.it),
     }
 
 

@@ -75,7 +75,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     """Track one test trajectory; returns the RMSE and the traces (deg/sample, m), and with ``keep_frames`` the
     fine fovea at every step as ``frames`` (T, 55, 55) uint8."""
     rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
-    learner = replace(learner, policy_gen=torch_stream(policy_seed, "eval.policy"))
+    learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
     target, eye, gaze, frames = [], [], [], []
     for _ in range(len(case.arm_deg) - 1):

@@ -21,12 +21,15 @@ from pursuit.control.policy import actor_forward, entropy, log_prob_gradient, sa
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.pathway import (
+    N_SCALES,
     EncoderConfig,
     EncoderState,
     encode_step,
     encoder_report,
     init_encoder,
     reset_streams,
+    select_trial,
+    stack_trials,
 )
 from pursuit.rng import torch_stream
 from pursuit.world.eye import N_ACTIONS
@@ -68,32 +71,75 @@ class LearnerConfig(Validated):
 
 @dataclass
 class LearnerState:
-    """Everything the learner carries between iterations (checkpointed whole)."""
+    """Everything the learner of B independent trials carries between iterations (checkpointed whole).
+
+    Each trial has its own parameters, statistics and policy stream; :func:`stack_learners` and
+    :func:`select_learner` convert between B single-trial states and one state of B trials."""
 
     encoder: EncoderState
     nac: NacState
-    visual_norm: feat.NormState
-    proprio_norm: feat.NormState
+    visual_norm: feat.NormState  # per trial: mean (B, 512)
+    proprio_norm: feat.NormState  # per trial: mean (B, 16)
     features_prev: Tensor  # (B, 528) f(s) of the previous step
     psi_prev: Tensor  # (B, 2, n_params) ψ of the previous action
     has_prev: Tensor  # (B,) bool: the previous step chose an action the NAC may learn from
-    policy_gen: torch.Generator
+    policy_gens: tuple[torch.Generator, ...]  # one per trial
+
+    @property
+    def n_trials(self) -> int:
+        return int(self.has_prev.shape[0])
 
 
-def init_learner(cfg: LearnerConfig, seed: int, n_trials: int = 1) -> LearnerState:
-    """A fresh learner from the named streams ``encoder.init``, ``controller.init`` and ``policy.sample``."""
-    encoder = init_encoder(cfg.encoder, torch_stream(seed, "encoder.init"), batch=n_trials)
-    nac = init_nac(cfg.controller, n_trials, torch_stream(seed, "controller.init"))
+def init_learner(cfg: LearnerConfig, seed: int | list[int]) -> LearnerState:
+    """A fresh learner from the named streams ``encoder.init``, ``controller.init`` and ``policy.sample`` of
+    ``seed``; a list of seeds gives one independent trial per seed, each equal to ``init_learner(cfg, seed)``."""
+    if not isinstance(seed, int):
+        return stack_learners([init_learner(cfg, s) for s in seed])
+    encoder = init_encoder(cfg.encoder, torch_stream(seed, "encoder.init"))
+    nac = init_nac(cfg.controller, 1, torch_stream(seed, "controller.init"))
     n_features = cfg.controller.actor.n_visual + cfg.controller.actor.n_proprio
     return LearnerState(
         encoder=encoder,
         nac=nac,
-        visual_norm=feat.init_norm(cfg.controller.actor.n_visual),
-        proprio_norm=feat.init_norm(cfg.controller.actor.n_proprio),
-        features_prev=torch.zeros(n_trials, n_features),
+        visual_norm=feat.init_norm(cfg.controller.actor.n_visual, n_trials=1),
+        proprio_norm=feat.init_norm(cfg.controller.actor.n_proprio, n_trials=1),
+        features_prev=torch.zeros(1, n_features),
         psi_prev=torch.zeros_like(nac.theta),
-        has_prev=torch.zeros(n_trials, dtype=torch.bool),
-        policy_gen=torch_stream(seed, "policy.sample"),
+        has_prev=torch.zeros(1, dtype=torch.bool),
+        policy_gens=(torch_stream(seed, "policy.sample"),),
+    )
+
+
+def _cat_rows(items: list) -> object:
+    """Concatenate dataclasses of per-trial tensors (leading trial axis) field by field."""
+    first = items[0]
+    return type(first)(**{f: torch.cat([getattr(it, f) for it in items]) for f in first.__dataclass_fields__})
+
+
+def stack_learners(states: list[LearnerState]) -> LearnerState:
+    """One learner state of B trials from B single- (or multi-) trial states, in order (same iteration)."""
+    return LearnerState(
+        encoder=stack_trials([st.encoder for st in states]),
+        nac=_cat_rows([st.nac for st in states]),
+        visual_norm=_cat_rows([st.visual_norm for st in states]),
+        proprio_norm=_cat_rows([st.proprio_norm for st in states]),
+        features_prev=torch.cat([st.features_prev for st in states]),
+        psi_prev=torch.cat([st.psi_prev for st in states]),
+        has_prev=torch.cat([st.has_prev for st in states]),
+        policy_gens=tuple(g for st in states for g in st.policy_gens),
+    )
+
+
+def select_learner(st: LearnerState, index: int) -> LearnerState:
+    """Trial ``index`` of a learner of B trials, as a single-trial state (tensors copied, generator shared)."""
+    def row(obj):
+        return type(obj)(**{f: getattr(obj, f)[index:index + 1].clone() for f in obj.__dataclass_fields__})
+
+    return LearnerState(
+        encoder=select_trial(st.encoder, index), nac=row(st.nac), visual_norm=row(st.visual_norm),
+        proprio_norm=row(st.proprio_norm), features_prev=st.features_prev[index:index + 1].clone(),
+        psi_prev=st.psi_prev[index:index + 1].clone(), has_prev=st.has_prev[index:index + 1].clone(),
+        policy_gens=(st.policy_gens[index],),
     )
 
 
@@ -142,14 +188,15 @@ def learner_step(
     if learn and bool(allowed.any()):
         nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed)
     fwd = actor_forward(cfg.controller.actor, nac.theta, phi_v, phi_p)
-    if act:
-        actions = sample_actions(fwd.probs, st.policy_gen, greedy=greedy)
+    if act:  # each trial draws from its own stream, so a trial's actions do not depend on the others
+        actions = torch.cat([sample_actions(fwd.probs[i:i + 1], gen, greedy=greedy)
+                             for i, gen in enumerate(st.policy_gens)])
         psi = log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions) if learn else st.psi_prev
     else:
         actions = torch.full(fwd.probs.shape[:2], NO_OP, dtype=torch.int64)
         psi = st.psi_prev
     new = LearnerState(encoder, nac, visual_norm, proprio_norm, features, psi,
-                       torch.full_like(st.has_prev, act), st.policy_gen)
+                       torch.full_like(st.has_prev, act), st.policy_gens)
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
                         {**enc.diagnostics, **diag})
     return decision, new
@@ -172,27 +219,28 @@ def check_finite(cfg: TrainConfig, st: LearnerState, decision: Decision) -> str 
     return None
 
 
-def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: float) -> dict[str, float]:
-    """Per-iteration scalars (trial 0 of the batch) for the metrics window."""
-    s = steps[0]
+def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: float,
+                 trial: int = 0) -> dict[str, float]:
+    """Per-iteration scalars of one trial of the batch for the metrics window (``steps``: one per trial)."""
+    s = steps[trial]
     err = s.target_velocity_deg - s.eye_velocity_deg
-    probs = decision.probs[0]
+    probs = decision.probs[trial]
     row = {
-        "reward": float(decision.reward[0]),
+        "reward": float(decision.reward[trial]),
         "slip_sq": float(err @ err) / 2,
         "at_velocity_limit": float(np.any(np.abs(s.eye_velocity_deg) >= velocity_limit - 1e-6)),
         "entropy_pan": float(entropy(probs)[0]),
         "entropy_tilt": float(entropy(probs)[1]),
         "pmax": float(probs.max(-1).values.mean()),
         "p_no_op": float(probs[:, NO_OP].mean()),
-        "action_pan": float(decision.actions[0, 0]),
-        "action_tilt": float(decision.actions[0, 1]),
-        "td_error_sq": float(decision.td_error[0] ** 2),
+        "action_pan": float(decision.actions[trial, 0]),
+        "action_tilt": float(decision.actions[trial, 1]),
+        "td_error_sq": float(decision.td_error[trial] ** 2),
         "target_speed_sq": float(s.target_velocity_deg @ s.target_velocity_deg) / 2,
     }
-    for k, v in decision.diagnostics.items():
+    for k, v in decision.diagnostics.items():  # (B, ...) per trial
         if k != "td_error" and v.numel() > 0:
-            row[k] = float(v.float().mean())
+            row[k] = float(v[trial].float().mean())
     return row
 
 
@@ -208,15 +256,19 @@ def window_row(means: dict[str, float], iteration: int, session_type: int, secon
     return row
 
 
-def window_diagnostics(cfg: LearnerConfig, st: LearnerState) -> tuple[dict[str, float], LearnerState]:
+def window_diagnostics(cfg: LearnerConfig, st: LearnerState) -> tuple[list[dict[str, float]], LearnerState]:
     """Slow stage-2 health numbers, once per metrics window (TUNING §6 item 6): mean pairwise subspace overlap
-    and live nodes (won at least once in the window) per scale; the live-node counters restart."""
+    and live nodes (won at least once in the window) per scale, one row per trial; the live-node counters
+    restart."""
     if st.encoder.stage2 is None:
-        return {}, st
+        return [{} for _ in range(st.n_trials)], st
     rep = encoder_report(cfg.encoder, st.encoder)
-    row = {}
-    for i, scale in enumerate(("fine", "coarse")):
-        row[f"s2_overlap_{scale}"] = float(rep["s2_overlap"][i])
-        row[f"s2_live_{scale}"] = float(rep["s2_live"][i])
+    rows = []
+    for t in range(st.n_trials):
+        row = {}
+        for i, scale in enumerate(("fine", "coarse")):
+            row[f"s2_overlap_{scale}"] = float(rep["s2_overlap"][t * N_SCALES + i])
+            row[f"s2_live_{scale}"] = float(rep["s2_live"][t * N_SCALES + i])
+        rows.append(row)
     _, stage2 = s2.reset_window(st.encoder.stage2)
-    return row, replace(st, encoder=replace(st.encoder, stage2=stage2))
+    return rows, replace(st, encoder=replace(st.encoder, stage2=stage2))

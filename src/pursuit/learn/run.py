@@ -1,6 +1,10 @@
 """Learn layer, runs: a training run is a folder holding the resolved config, metrics, evaluation checkpoints
 (every 80,000 iterations and at 0, for Fig. 6) and the latest resume checkpoint. A killed run continues from its
-last resume checkpoint exactly as if it had not stopped."""
+last resume checkpoint exactly as if it had not stopped.
+
+:func:`train_trials` trains several independent trials (seeds) in one process, their learners batched along the
+leading dimension; each trial still writes its own run folder, identical to training it alone with :func:`train`.
+"""
 
 from __future__ import annotations
 
@@ -26,6 +30,8 @@ from pursuit.learn.loop import (
     init_learner,
     learner_step,
     observation_tensors,
+    select_learner,
+    stack_learners,
     step_metrics,
     window_diagnostics,
     window_row,
@@ -54,7 +60,7 @@ def list_eval_checkpoints(run_dir: str | Path) -> dict[int, Path]:
 
 # ------------------------------------------------------------------------------------------- state <-> dict
 def learner_state_dict(st: LearnerState) -> dict:
-    """Plain tensors only (``torch.load(weights_only=True)`` safe)."""
+    """Plain tensors only (``torch.load(weights_only=True)`` safe). The policy streams are stacked (B, L)."""
     return {
         "encoder": pathway.state_dict(st.encoder),
         "nac": {f.name: getattr(st.nac, f.name) for f in fields(NacState)},
@@ -63,22 +69,35 @@ def learner_state_dict(st: LearnerState) -> dict:
         "features_prev": st.features_prev,
         "psi_prev": st.psi_prev,
         "has_prev": st.has_prev,
-        "policy_gen": st.policy_gen.get_state(),
+        "policy_gen": torch.stack([g.get_state() for g in st.policy_gens]),
     }
 
 
-def load_learner_state(d: dict) -> LearnerState:
+def _generator(state: torch.Tensor) -> torch.Generator:
     gen = torch.Generator()
-    gen.set_state(d["policy_gen"])
+    gen.set_state(state.contiguous())
+    return gen
+
+
+def _norm_state(d: dict) -> feat.NormState:
+    st = feat.NormState(**d)
+    if st.mean.dim() == 1:  # written before the statistics were kept per trial: one trial
+        st = feat.NormState(mean=st.mean[None], var=st.var[None], count=st.count.reshape(1))
+    return st
+
+
+def load_learner_state(d: dict) -> LearnerState:
+    gens = d["policy_gen"]
+    gens = [gens] if gens.dim() == 1 else list(gens)  # one (L,) state in files written before the trial axis
     return LearnerState(
         encoder=pathway.load_state(d["encoder"]),
         nac=NacState(**d["nac"]),
-        visual_norm=feat.NormState(**d["visual_norm"]),
-        proprio_norm=feat.NormState(**d["proprio_norm"]),
+        visual_norm=_norm_state(d["visual_norm"]),
+        proprio_norm=_norm_state(d["proprio_norm"]),
         features_prev=d["features_prev"],
         psi_prev=d["psi_prev"],
         has_prev=d["has_prev"],
-        policy_gen=gen,
+        policy_gens=tuple(_generator(g) for g in gens),
     )
 
 
@@ -135,59 +154,129 @@ def train(run_dir: str | Path, cfg: RunConfig | None = None, resume: bool = Fals
     Raises:
         DivergenceError: a NaN or divergence; the last resume and evaluation checkpoints stay intact.
     """
-    run_dir = Path(run_dir)
-    cfg = prepare_run(run_dir, cfg, resume)
-    tcfg = cfg.train
+    return train_trials([run_dir], None if cfg is None else [cfg], resume, progress, stop_at, on_window)[0]
+
+
+def check_batchable(cfgs: list[RunConfig]) -> None:
+    """Trials trained together must share every setting but the seed (one learner layout, one schedule)."""
+    ref = to_dict(cfgs[0])
+    ref.pop("seed")
+    for cfg in cfgs[1:]:
+        other = to_dict(cfg)
+        other.pop("seed")
+        if other != ref:
+            keys = _differing_keys(ref, other)
+            raise ConfigError(f"trials trained together may differ only in the seed; these settings differ: "
+                              f"{', '.join(keys)}")
+    seeds = [c.seed for c in cfgs]
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"trials trained together need distinct seeds, got {seeds}")
+
+
+def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    keys = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            keys += _differing_keys(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            keys.append(f"{prefix}{k}")
+    return keys
+
+
+def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None, resume: bool = False,
+                 progress: bool = True, stop_at: int | None = None, on_window=None) -> list[Path]:
+    """Train B independent trials at once, one run folder each; the learners are batched in one process.
+
+    Each folder ends up exactly as if its trial had been trained alone by :func:`train` (same seed, same
+    machine): the trials share no state, only the arithmetic calls. Arguments as :func:`train`, one config per
+    folder (configs may differ only in ``seed``); resuming needs every folder at the same iteration.
+    """
+    run_dirs = [Path(d) for d in run_dirs]
+    if cfgs is not None and len(cfgs) != len(run_dirs):
+        raise ConfigError(f"train_trials: {len(run_dirs)} run folders but {len(cfgs)} configs")
+    cfgs = [prepare_run(d, None if cfgs is None else cfgs[i], resume) for i, d in enumerate(run_dirs)]
+    check_batchable(cfgs)
+    cfg, tcfg = cfgs[0], cfgs[0].train
     torch.set_num_threads(tcfg.threads)
-    world = World(cfg.world, seed=cfg.seed)
-    learner = init_learner(cfg.learner, cfg.seed)
+    worlds = [World(c.world, seed=c.seed) for c in cfgs]
+    learner = init_learner(cfg.learner, [c.seed for c in cfgs])
     start = 0
-    if resume and (run_dir / RESUME_FILE).exists():
-        data = load_checkpoint(run_dir / RESUME_FILE, kind="resume", architecture=cfg.learner.encoder.architecture)
-        start = int(data["iteration"])
-        world.load_state(json.loads(data["world"]))
-        learner = load_learner_state(data["learner"])
-        log.info("resuming %s at iteration %d", run_dir, start)
-    sink = MetricsSink(run_dir, resume_iteration=start if resume else None)
-    window = MetricWindow()
-    step = world.observe()
+    resumable = [(d / RESUME_FILE).exists() for d in run_dirs]
+    if resume and any(resumable):
+        if not all(resumable):
+            missing = [str(d) for d, ok in zip(run_dirs, resumable, strict=True) if not ok]
+            raise ConfigError(f"cannot resume these trials together: {', '.join(missing)} hold no {RESUME_FILE}")
+        states, starts = [], []
+        for d, world in zip(run_dirs, worlds, strict=True):
+            data = load_checkpoint(d / RESUME_FILE, kind="resume", architecture=cfg.learner.encoder.architecture)
+            starts.append(int(data["iteration"]))
+            world.load_state(json.loads(data["world"]))
+            states.append(load_learner_state(data["learner"]))
+        if len(set(starts)) != 1:
+            raise ConfigError("cannot resume these trials together: their resume checkpoints are at iterations "
+                              + ", ".join(f"{d}: {it}" for d, it in zip(run_dirs, starts, strict=True)))
+        start, learner = starts[0], stack_learners(states)
+        log.info("resuming %s at iteration %d", ", ".join(map(str, run_dirs)), start)
+    sinks = [MetricsSink(d, resume_iteration=start if resume else None) for d in run_dirs]
+    windows_m = [MetricWindow() for _ in run_dirs]
+    steps = [world.observe() for world in worlds]
     bar = _progress(progress, start, tcfg.iterations)
     t_window = time.perf_counter()
+    limit = cfg.world.eye.velocity_limit_deg
     try:
         for it in range(start, tcfg.iterations):
             if it == stop_at:
-                return run_dir
+                return run_dirs
             if it % tcfg.eval_every_it == 0:
-                save_eval(run_dir, cfg, learner, it)
-            windows, proprio, reset = observation_tensors([step])
+                _save_all(save_eval, run_dirs, cfgs, None, learner, it)
+            windows, proprio, reset = observation_tensors(steps)
             decision, learner = learner_step(cfg.learner, learner, windows, proprio, reset,
                                              act=it >= tcfg.controller_start_it)
             problem = check_finite(tcfg, learner, decision)
             if problem:
                 raise DivergenceError(f"training stopped at iteration {it}: {problem}. The last good checkpoints "
-                                      f"in {run_dir} are kept (resume from {RESUME_FILE} after changing settings).")
-            window.add(**step_metrics(decision, [step], cfg.world.eye.velocity_limit_deg))
-            step = world.step(decision.actions[0])
+                                      f"in {', '.join(map(str, run_dirs))} are kept (resume from {RESUME_FILE} "
+                                      "after changing settings).")
+            for i, window in enumerate(windows_m):
+                window.add(**step_metrics(decision, steps, limit, trial=i))
+            steps = [world.step(decision.actions[i]) for i, world in enumerate(worlds)]
             done = it + 1
             if done % tcfg.log_every_it == 0:
                 elapsed = time.perf_counter() - t_window
-                row = window_row(window.means(), done, step.session_type, tcfg.log_every_it / max(elapsed, 1e-9))
                 slow, learner = window_diagnostics(cfg.learner, learner)
-                row.update(slow)
-                sink.write(row)
-                window.clear()
+                rows = []
+                for i, window in enumerate(windows_m):
+                    row = window_row(window.means(), done, steps[i].session_type,
+                                     tcfg.log_every_it / max(elapsed, 1e-9))
+                    row.update(slow[i])
+                    sinks[i].write(row)
+                    window.clear()
+                    rows.append(row)
                 t_window = time.perf_counter()
-                _report(bar, row)
+                _report(bar, rows[0])
                 if on_window is not None:
                     on_window(done)
             if done % tcfg.resume_every_it == 0 or done == tcfg.iterations:
-                save_resume(run_dir, cfg, world, learner, done)
-        save_eval(run_dir, cfg, learner, tcfg.iterations)  # the final state, whatever the checkpoint period
+                _save_all(save_resume, run_dirs, cfgs, worlds, learner, done)
+        _save_all(save_eval, run_dirs, cfgs, None, learner, tcfg.iterations)  # the final state, whatever the period
     finally:
-        world.close()
+        for world in worlds:
+            world.close()
         if bar is not None:
             bar.close()
-    return run_dir
+    return run_dirs
+
+
+def _save_all(save, run_dirs: list[Path], cfgs: list[RunConfig], worlds: list[World] | None,
+              learner: LearnerState, iteration: int) -> None:
+    """Write one checkpoint per trial, each holding that trial alone (loadable by a single-trial run)."""
+    for i, (d, c) in enumerate(zip(run_dirs, cfgs, strict=True)):
+        one = learner if len(run_dirs) == 1 else select_learner(learner, i)
+        if worlds is None:
+            save(d, c, one, iteration)
+        else:
+            save(d, c, worlds[i], one, iteration)
 
 
 def _progress(enabled: bool, start: int, total: int):

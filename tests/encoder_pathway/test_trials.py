@@ -1,0 +1,69 @@
+"""Independent trials along the scale axis: B trials encoded together give, trial by trial, exactly (bit for bit)
+what each gives alone, through the warm-up, burn-in and learning phases and with resets in one trial only."""
+
+import pytest
+import torch
+
+from pursuit.encoder import pathway as pw
+from pursuit.encoder import stage2 as s2
+
+from .gratings import gabor_stage1, grating_windows
+
+FORMS = [("predictive", "full"), ("predictive", "span"), ("no_prediction", "full"), ("sparse_coding", "full")]
+
+
+def _cfg(arch: str, form: str) -> pw.EncoderConfig:
+    st2 = s2.Stage2Config(n_nodes=16, warmup_it=2, burnin_it=3, belief_reset_it=7)
+    return pw.EncoderConfig(architecture=arch, stage2=st2, sparse=pw.sc.SparseConfig(n_atoms=16), stage2_form=form)
+
+
+def _assert_same_state(a, b, where=""):
+    for k, v in pw.state_dict(a).items():
+        w = pw.state_dict(b)[k]
+        if isinstance(v, dict):
+            _assert_same_state(getattr(a, k), getattr(b, k), f"{where}{k}.")
+        else:
+            assert torch.equal(v, w), f"{where}{k}"
+
+
+@pytest.mark.parametrize(("arch", "form"), FORMS)
+def test_trials_together_equal_trials_alone(arch, form):
+    g = torch.Generator().manual_seed(0)
+    cfg = _cfg(arch, form)
+    s1 = gabor_stage1(64, g)
+    seeds = [11, 12, 13]
+    alone = [pw.init_encoder(cfg, torch.Generator().manual_seed(s), "cpu", s1) for s in seeds]
+    together = pw.stack_trials(alone)
+    n_steps = 14
+    frames = torch.stack([grating_windows(1, torch.Generator().manual_seed(s), n_frames=n_steps)[:, 0] for s in seeds], 1)
+    u = torch.randn(n_steps, 3, 12, generator=g)
+    resets = {5: [False, True, False], 9: [True, False, False]}  # streams break in one trial at a time
+    for t in range(n_steps):
+        if t in resets:
+            mask = torch.tensor(resets[t])
+            together = pw.reset_streams(together, mask)
+            alone = [pw.reset_streams(st, mask[i:i + 1]) for i, st in enumerate(alone)]
+        out, together = pw.encode_step(cfg, together, frames[t], u[t])
+        for i in range(3):
+            out_i, alone[i] = pw.encode_step(cfg, alone[i], frames[t, i:i + 1], u[t, i:i + 1])
+            assert torch.equal(out.phi_v[i:i + 1], out_i.phi_v), (t, i)
+            assert torch.equal(out.reward[i:i + 1], out_i.reward) and out.valid[i] == out_i.valid[0]
+            for k, v in out_i.diagnostics.items():
+                assert torch.equal(out.diagnostics[k][i:i + 1], v), (t, i, k)
+    assert (out.phi_v[0] != out.phi_v[1]).any()  # the trials really differ
+    for i in range(3):
+        _assert_same_state(pw.select_trial(together, i), alone[i])
+    if together.stage2 is not None:
+        assert s2.phase(cfg.stage2 if arch != "predictive" else pw.stage2_config(cfg), together.stage2) == "learn"
+
+
+def test_stack_refuses_trials_at_different_iterations():
+    g = torch.Generator().manual_seed(1)
+    cfg = _cfg("predictive", "full")
+    s1 = gabor_stage1(64, g)
+    a, b = pw.init_encoder(cfg, g, "cpu", s1), pw.init_encoder(cfg, g, "cpu", s1)
+    _, a = pw.encode_step(cfg, a, grating_windows(1, g)[0], torch.zeros(1, 12))
+    with pytest.raises(ValueError, match="same iteration"):
+        pw.stack_trials([a, b])
+    with pytest.raises(ValueError, match="holds 2 trial"):
+        pw.encode_step(cfg, pw.stack_trials([b, b]), grating_windows(1, g)[0], torch.zeros(1, 12))
