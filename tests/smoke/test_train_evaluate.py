@@ -9,7 +9,7 @@ import torch
 
 from pursuit.config import ConfigError, apply_overrides
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train, train_trials
+from pursuit.learn.run import RESUME_FILE, TIMING_KEYS, list_eval_checkpoints, train, train_trials
 from pursuit.settings import RunConfig
 
 SHORT = [
@@ -43,7 +43,7 @@ def test_resume_equals_uninterrupted(tmp_path, architecture):
     for name in ("metrics.jsonl",):
         rows_a = [json.loads(x) for x in (tmp_path / "a" / name).read_text().splitlines()]
         rows_b = [json.loads(x) for x in (tmp_path / "b" / name).read_text().splitlines()]
-        strip = lambda rows: [{k: v for k, v in r.items() if k != "it_per_s"} for r in rows]  # noqa: E731
+        strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]  # noqa: E731
         assert strip(rows_a) == strip(rows_b)
     a = load_checkpoint(tmp_path / "a" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
     b = load_checkpoint(tmp_path / "b" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
@@ -102,7 +102,7 @@ def test_divergence_stops_with_a_clear_message_and_keeps_checkpoints(tmp_path, m
 # ------------------------------------------ several trials trained together in one process (train_trials)
 def _metrics(run_dir):
     rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k != "it_per_s"} for r in rows]
+    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
 
 
 def _assert_same_checkpoint(a, b, kind):
@@ -112,11 +112,13 @@ def _assert_same_checkpoint(a, b, kind):
         assert torch.equal(ta[k], tb[k]), (a, k)
 
 
-def test_trials_trained_together_equal_trials_trained_alone(tmp_path):
+@pytest.mark.parametrize(("groups", "world_processes"), [(1, False), (2, True)], ids=["one-batch", "world-processes"])
+def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, world_processes):
     cfgs = [replace(short_config(), seed=seed) for seed in (5, 6)]
     together = [tmp_path / "together" / f"t{i}" for i in range(2)]
-    train_trials(together, cfgs, progress=False, stop_at=97)  # killed between checkpoints (last one at 80)
-    train_trials(together, resume=True, progress=False)
+    kw = dict(progress=False, groups=groups, world_processes=world_processes)
+    train_trials(together, cfgs, stop_at=97, **kw)  # killed between checkpoints (last one at 80)
+    train_trials(together, resume=True, **kw)
     for i, cfg in enumerate(cfgs):
         alone = train(tmp_path / "alone" / f"t{i}", cfg, progress=False)
         assert _metrics(together[i]) == _metrics(alone)

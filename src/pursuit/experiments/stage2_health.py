@@ -84,8 +84,8 @@ def babble_health(world: Any, run_cfg: Any, learner_state: Any, n_it: int = 1000
     for _ in range(n_it):
         windows, proprio, reset = observation_tensors([step])
         decision, learner = learner_step(cfg, learner, windows, proprio, reset, learn=False, act=act, greedy=greedy)
-        ent.append(decision.diagnostics["s2_entropy"])
-        sw.append(decision.diagnostics["s2_switch_rate"])
+        ent.append(decision.diagnostics["s2_entropy"][0])  # (S,) of the one trial
+        sw.append(decision.diagnostics["s2_switch_rate"][0])
         step = world.step(decision.actions[0])
     wins = learner.encoder.stage2.win_counts.double()  # (S,M)
     share = wins / wins.sum(-1, keepdim=True).clamp_min(1)

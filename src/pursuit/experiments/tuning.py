@@ -145,7 +145,7 @@ def stage2_energy(enc_cfg: pathway.EncoderConfig, enc: pathway.EncoderState, x_p
     c2 = pathway.stage2_config(cfg)
     whitened = c2.whiten and s2.phase(c2, enc.stage2) == "learn"  # what stage2_step would use now
     p_prev, p_now = gs.project(enc.stage1, x_prev), gs.project(enc.stage1, x_now)  # (1,S,G,N,2), Eq. 2
-    keep = torch.ones(1, dtype=torch.bool)
+    keep = torch.ones(1, enc.stage1.bases.shape[0], dtype=torch.bool)  # (1, S) streams of the one trial
     r, _, _ = pathway._stage2_input(cfg, enc, x_now, x_prev, p_now, p_prev, u, keep)  # [p; p_hat] or [x; x_prev]
     y = s2.prepare_input(enc.stage2, r, whitened=whitened, center=c2.center)
     return gs.energy(gs.project(enc.stage2.gassom, y))

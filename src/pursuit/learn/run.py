@@ -42,6 +42,7 @@ from pursuit.world.scene import World
 
 log = logging.getLogger(__name__)
 RESUME_FILE = "resume.pt"
+TIMING_KEYS = ("it_per_s", "learner_ms", "world_ms")  # metrics that measure this machine, not the run
 
 
 class DivergenceError(RuntimeError):
@@ -185,98 +186,171 @@ def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
 
 
 def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None, resume: bool = False,
-                 progress: bool = True, stop_at: int | None = None, on_window=None) -> list[Path]:
+                 progress: bool = True, stop_at: int | None = None, on_window=None, groups: int = 1,
+                 world_processes: bool = False) -> list[Path]:
     """Train B independent trials at once, one run folder each; the learners are batched in one process.
 
     Each folder ends up exactly as if its trial had been trained alone by :func:`train` (same seed, same
-    machine): the trials share no state, only the arithmetic calls. Arguments as :func:`train`, one config per
-    folder (configs may differ only in ``seed``); resuming needs every folder at the same iteration.
+    machine, ``train.threads = 1``): the trials share no state, only the arithmetic calls. Arguments as
+    :func:`train`, one config per folder (configs may differ only in ``seed``); resuming needs every folder at
+    the same iteration.
+
+    Args:
+        groups: the trials are split into this many learner batches that take turns; with ``world_processes``
+            one group's worlds render while the next group's learner computes.
+        world_processes: run each world in its own worker process (:class:`~pursuit.world.workers.WorldProcess`)
+            instead of in this one.
     """
     run_dirs = [Path(d) for d in run_dirs]
     if cfgs is not None and len(cfgs) != len(run_dirs):
         raise ConfigError(f"train_trials: {len(run_dirs)} run folders but {len(cfgs)} configs")
+    if not 1 <= groups <= len(run_dirs):
+        raise ConfigError(f"train_trials: groups = {groups} must be between 1 and the number of trials ({len(run_dirs)})")
     cfgs = [prepare_run(d, None if cfgs is None else cfgs[i], resume) for i, d in enumerate(run_dirs)]
     check_batchable(cfgs)
-    cfg, tcfg = cfgs[0], cfgs[0].train
-    torch.set_num_threads(tcfg.threads)
-    worlds = [World(c.world, seed=c.seed) for c in cfgs]
-    learner = init_learner(cfg.learner, [c.seed for c in cfgs])
-    start = 0
+    torch.set_num_threads(cfgs[0].train.threads)
+    members = [list(range(len(run_dirs)))[g::groups] for g in range(groups)]  # trial indexes of each group
+    if world_processes:
+        from pursuit.world.workers import WorldProcess
+
+        worlds = [WorldProcess(c.world, seed=c.seed) for c in cfgs]
+    else:
+        worlds = [World(c.world, seed=c.seed) for c in cfgs]
+    try:
+        start, singles = _start_states(run_dirs, cfgs, worlds, resume)
+        learners = [stack_learners([singles[i] for i in m]) for m in members]
+        _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progress, stop_at, on_window)
+    finally:
+        for world in worlds:
+            world.close()
+    return run_dirs
+
+
+def _start_states(run_dirs: list[Path], cfgs: list[RunConfig], worlds: list, resume: bool
+                  ) -> tuple[int, list[LearnerState]]:
+    """The first iteration and one single-trial learner per trial: fresh, or from the resume checkpoints (whose
+    world states are loaded into ``worlds``)."""
+    arch = cfgs[0].learner.encoder.architecture
     resumable = [(d / RESUME_FILE).exists() for d in run_dirs]
-    if resume and any(resumable):
-        if not all(resumable):
-            missing = [str(d) for d, ok in zip(run_dirs, resumable, strict=True) if not ok]
-            raise ConfigError(f"cannot resume these trials together: {', '.join(missing)} hold no {RESUME_FILE}")
-        states, starts = [], []
-        for d, world in zip(run_dirs, worlds, strict=True):
-            data = load_checkpoint(d / RESUME_FILE, kind="resume", architecture=cfg.learner.encoder.architecture)
-            starts.append(int(data["iteration"]))
-            world.load_state(json.loads(data["world"]))
-            states.append(load_learner_state(data["learner"]))
-        if len(set(starts)) != 1:
-            raise ConfigError("cannot resume these trials together: their resume checkpoints are at iterations "
-                              + ", ".join(f"{d}: {it}" for d, it in zip(run_dirs, starts, strict=True)))
-        start, learner = starts[0], stack_learners(states)
-        log.info("resuming %s at iteration %d", ", ".join(map(str, run_dirs)), start)
+    if not (resume and any(resumable)):
+        return 0, [init_learner(c.learner, c.seed) for c in cfgs]
+    if not all(resumable):
+        missing = [str(d) for d, ok in zip(run_dirs, resumable, strict=True) if not ok]
+        raise ConfigError(f"cannot resume these trials together: {', '.join(missing)} hold no {RESUME_FILE}")
+    states, starts = [], []
+    for d, world in zip(run_dirs, worlds, strict=True):
+        data = load_checkpoint(d / RESUME_FILE, kind="resume", architecture=arch)
+        starts.append(int(data["iteration"]))
+        world.load_state(json.loads(data["world"]))
+        states.append(load_learner_state(data["learner"]))
+    if len(set(starts)) != 1:
+        raise ConfigError("cannot resume these trials together: their resume checkpoints are at iterations "
+                          + ", ".join(f"{d}: {it}" for d, it in zip(run_dirs, starts, strict=True)))
+    log.info("resuming %s at iteration %d", ", ".join(map(str, run_dirs)), starts[0])
+    return starts[0], states
+
+
+def _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progress, stop_at, on_window) -> None:
+    """The iterations of :func:`train_trials`; groups take turns, and a world process steps while the next
+    group computes. Metrics rows gain ``learner_ms`` and ``world_ms`` (this process's time per iteration in the
+    learner and waiting for or stepping the worlds)."""
+    tcfg = cfgs[0].train
     sinks = [MetricsSink(d, resume_iteration=start if resume else None) for d in run_dirs]
     windows_m = [MetricWindow() for _ in run_dirs]
     steps = [world.observe() for world in worlds]
     bar = _progress(progress, start, tcfg.iterations)
-    t_window = time.perf_counter()
-    limit = cfg.world.eye.velocity_limit_deg
+    clock = {"window": time.perf_counter(), "learner": 0.0, "world": 0.0}
+
+    def sync(trials) -> None:
+        _sync(worlds, steps, trials, clock)
+
+    def checkpoint(save, with_worlds: bool, iteration: int) -> None:
+        _checkpoint(save, run_dirs, cfgs, members, learners, worlds if with_worlds else None, iteration)
+
     try:
         for it in range(start, tcfg.iterations):
             if it == stop_at:
-                return run_dirs
+                return
             if it % tcfg.eval_every_it == 0:
-                _save_all(save_eval, run_dirs, cfgs, None, learner, it)
-            windows, proprio, reset = observation_tensors(steps)
-            decision, learner = learner_step(cfg.learner, learner, windows, proprio, reset,
-                                             act=it >= tcfg.controller_start_it)
-            problem = check_finite(tcfg, learner, decision)
-            if problem:
-                raise DivergenceError(f"training stopped at iteration {it}: {problem}. The last good checkpoints "
-                                      f"in {', '.join(map(str, run_dirs))} are kept (resume from {RESUME_FILE} "
-                                      "after changing settings).")
-            for i, window in enumerate(windows_m):
-                window.add(**step_metrics(decision, steps, limit, trial=i))
-            steps = [world.step(decision.actions[i]) for i, world in enumerate(worlds)]
+                checkpoint(save_eval, False, it)
+            for gi, m in enumerate(members):
+                sync(m)
+                learners[gi] = _group_step(cfgs, it, m, learners[gi], steps, worlds, windows_m, clock)
             done = it + 1
-            if done % tcfg.log_every_it == 0:
-                elapsed = time.perf_counter() - t_window
-                slow, learner = window_diagnostics(cfg.learner, learner)
-                rows = []
-                for i, window in enumerate(windows_m):
-                    row = window_row(window.means(), done, steps[i].session_type,
-                                     tcfg.log_every_it / max(elapsed, 1e-9))
-                    row.update(slow[i])
-                    sinks[i].write(row)
-                    window.clear()
-                    rows.append(row)
-                t_window = time.perf_counter()
-                _report(bar, rows[0])
+            logs = done % tcfg.log_every_it == 0
+            saves = done % tcfg.resume_every_it == 0 or done == tcfg.iterations
+            if logs or saves:
+                sync(range(len(worlds)))
+            if logs:
+                _write_window(cfgs[0], members, learners, steps, windows_m, sinks, clock, done, bar)
                 if on_window is not None:
                     on_window(done)
-            if done % tcfg.resume_every_it == 0 or done == tcfg.iterations:
-                _save_all(save_resume, run_dirs, cfgs, worlds, learner, done)
-        _save_all(save_eval, run_dirs, cfgs, None, learner, tcfg.iterations)  # the final state, whatever the period
+            if saves:
+                checkpoint(save_resume, True, done)
+        sync(range(len(worlds)))
+        checkpoint(save_eval, False, tcfg.iterations)  # the final state, whatever the checkpoint period
     finally:
-        for world in worlds:
-            world.close()
         if bar is not None:
             bar.close()
-    return run_dirs
 
 
-def _save_all(save, run_dirs: list[Path], cfgs: list[RunConfig], worlds: list[World] | None,
-              learner: LearnerState, iteration: int) -> None:
-    """Write one checkpoint per trial, each holding that trial alone (loadable by a single-trial run)."""
-    for i, (d, c) in enumerate(zip(run_dirs, cfgs, strict=True)):
-        one = learner if len(run_dirs) == 1 else select_learner(learner, i)
-        if worlds is None:
-            save(d, c, one, iteration)
+def _sync(worlds: list, steps: list, trials, clock: dict) -> None:
+    """Wait for the worlds of ``trials`` that are still stepping in their processes."""
+    t0 = time.perf_counter()
+    for i in trials:
+        if getattr(worlds[i], "in_flight", False):
+            steps[i] = worlds[i].recv_step()
+    clock["world"] += time.perf_counter() - t0
+
+
+def _checkpoint(save, run_dirs, cfgs, members, learners, worlds, iteration: int) -> None:
+    """One checkpoint per trial, each holding that trial alone (loadable by a single-trial run)."""
+    for gi, m in enumerate(members):
+        for k, i in enumerate(m):
+            one = learners[gi] if len(m) == 1 else select_learner(learners[gi], k)
+            args = (one,) if worlds is None else (worlds[i], one)
+            save(run_dirs[i], cfgs[i], *args, iteration)
+
+
+def _group_step(cfgs, it: int, m: list[int], learner: LearnerState, steps: list, worlds: list, windows_m: list,
+                clock: dict) -> LearnerState:
+    """One iteration of the trials ``m`` (one learner batch): learn and act, then start their worlds' steps."""
+    cfg, tcfg = cfgs[0], cfgs[0].train
+    t0 = time.perf_counter()
+    windows, proprio, reset = observation_tensors([steps[i] for i in m])
+    decision, learner = learner_step(cfg.learner, learner, windows, proprio, reset, act=it >= tcfg.controller_start_it)
+    problem = check_finite(tcfg, learner, decision)
+    if problem:
+        seeds = ", ".join(str(cfgs[i].seed) for i in m)
+        raise DivergenceError(f"training stopped at iteration {it}: {problem} (trials with seeds {seeds}). The last "
+                              f"good checkpoints are kept (resume from {RESUME_FILE} after changing settings).")
+    for k, i in enumerate(m):
+        windows_m[i].add(**step_metrics(decision, [steps[j] for j in m], cfg.world.eye.velocity_limit_deg, trial=k))
+    t1 = time.perf_counter()
+    for k, i in enumerate(m):
+        if hasattr(worlds[i], "send_step"):
+            worlds[i].send_step(decision.actions[k])
         else:
-            save(d, c, worlds[i], one, iteration)
+            steps[i] = worlds[i].step(decision.actions[k])
+    clock["learner"] += t1 - t0
+    clock["world"] += time.perf_counter() - t1
+    return learner
+
+
+def _write_window(cfg: RunConfig, members, learners, steps, windows_m, sinks, clock: dict, done: int, bar) -> None:
+    """One metrics row per trial at the end of a window; restarts the window and its clocks."""
+    n = cfg.train.log_every_it
+    elapsed = time.perf_counter() - clock["window"]
+    for gi, m in enumerate(members):
+        slow, learners[gi] = window_diagnostics(cfg.learner, learners[gi])
+        for k, i in enumerate(m):
+            row = window_row(windows_m[i].means(), done, steps[i].session_type, n / max(elapsed, 1e-9))
+            row.update(slow[k], learner_ms=1e3 * clock["learner"] / n, world_ms=1e3 * clock["world"] / n)
+            sinks[i].write(row)
+            windows_m[i].clear()
+            if i == 0:
+                _report(bar, row)
+    clock.update(window=time.perf_counter(), learner=0.0, world=0.0)
 
 
 def _progress(enabled: bool, start: int, total: int):
