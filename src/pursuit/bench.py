@@ -4,6 +4,7 @@ matmul throughput, so that figures can be read as ratios to what the hardware al
 from __future__ import annotations
 
 import statistics
+from dataclasses import replace
 import time
 from typing import Callable
 
@@ -52,12 +53,13 @@ def bench_world(backend: str, n_steps: int = 100, seed: int = 0) -> dict[str, fl
 
 
 def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] = ("predictive",),
-              parts: tuple[str, ...] = ("world", "encoder", "training"), trials: int = 1) -> dict:
+              parts: tuple[str, ...] = ("world", "encoder", "training"), trials: int = 1,
+              forms: tuple[str, ...] = ("full",)) -> dict:
     """All benchmarks; a backend that cannot start is reported with its error instead of numbers.
 
     ``world``: ms per env step and per render for each backend; ``encoder``: ms per component per architecture
     (paper sizes, learning) and the ratio to the matmul limit; ``training``: ms per training iteration, all
-    included, per backend; with ``trials`` > 1 also :func:`bench_trials` per backend.
+    included, per backend; with ``trials`` > 1 also :func:`bench_trials` per backend and stage-2 form.
     """
     report: dict = {"machine": matmul_gflops()}
     if "world" in parts:
@@ -76,17 +78,15 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
         report["training"] = {b: _guard(bench_training, b, max(20, n_steps // 2)) for b in backends}
         _add_limits(report)
     if trials > 1:
-        report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_), b, max(20, n_steps // 2))
+        report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms), b, max(20, n_steps // 2))
                             for b in backends}
         _add_trial_limits(report)
     return report
 
 
 def _add_trial_limits(report: dict) -> None:
-    """Per trial-iteration limit: one trial's arithmetic at the 1-thread matmul rate plus its render, divided by
-    the trials that can run at once (cores)."""
-    import os
-
+    """Per trial-iteration limit of each mode: one trial's encoder arithmetic (of its stage-2 form) at the 1-thread
+    matmul rate plus its render, divided by the trials that can run at once (cores)."""
     from pursuit.encoder.pathway import EncoderConfig, encoder_flops
     from pursuit.encoder.pathway import matmul_gflops as encoder_shape_gflops
 
@@ -94,14 +94,20 @@ def _add_trial_limits(report: dict) -> None:
     torch.set_num_threads(1)
     one_thread = encoder_shape_gflops()
     torch.set_num_threads(threads)
-    cores = os.cpu_count() or 1
-    arithmetic_ms = encoder_flops(EncoderConfig()) / 1e9 / one_thread * 1e3
     report["machine"]["matmul_encoder_shape_gflops_1_thread"] = one_thread
-    for backend, row in report["trials"].items():
+    for backend, result in report["trials"].items():
         render = report.get("world", {}).get(backend, {}).get("render_window_ms")
-        if "trial_iteration_ms" in row and render is not None:
-            row["limit_ms"] = (arithmetic_ms + render) / min(row["trials"], cores)
-            row["ratio_to_limit"] = row["trial_iteration_ms"] / row["limit_ms"]
+        if "error" in result or render is None:
+            continue
+        at_once = min(result["trials"], result["cores"])
+        for form, row in result.items():
+            if not isinstance(row, dict):
+                continue
+            arithmetic_ms = encoder_flops(EncoderConfig(stage2_form=form)) / 1e9 / one_thread * 1e3
+            row["arithmetic_ms_1_thread"] = arithmetic_ms
+            for mode in row["modes"].values():
+                mode["limit_ms"] = (arithmetic_ms + render) / at_once
+                mode["ratio_to_limit"] = mode["trial_iteration_ms"] / mode["limit_ms"]
 
 
 def _add_limits(report: dict) -> None:
@@ -118,45 +124,108 @@ def _add_limits(report: dict) -> None:
             row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
 
 
-def _trial_worker(backend: str, n_steps: int, seed: int, start_event, queue) -> None:
-    """One trial of :func:`bench_trials` (a spawned process, one torch thread)."""
-    torch.set_num_threads(1)
+def _trial_worker(backend: str, n_steps: int, seed: int, form: str, start_event, queue) -> None:
+    """One trial of the "processes" mode of :func:`bench_trials` (a spawned process, one torch thread)."""
     start_event.wait()
-    t0 = time.perf_counter()
-    row = bench_training(backend, n_steps, seed=seed)
-    queue.put({**row, "wall_s": time.perf_counter() - t0})
+    queue.put(bench_loop(backend, [seed], n_steps, stage2_form=form))
 
 
-def bench_trials(backend: str, n_trials: int, n_steps: int = 100) -> dict:
-    """ms per trial-iteration with ``n_trials`` independent trials run at once, one process and one torch thread
-    each (how ``pursuit reproduce`` runs a study), beside the single-trial figure measured the same way.
+def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, groups: int = 1,
+               world_processes: bool = False, stage2_form: str = "full") -> dict:
+    """Time the real training loop (:func:`pursuit.learn.run.train_trials`) for ``len(seeds)`` trials in this
+    process, in a temporary folder, past the stage-2 warm-up and burn-in (stage-2 learning and the NAC included).
 
-    Each process times its own steps (median, stage-2 learning included); ``trial_iteration_ms`` is the median
-    iteration divided by the number of trials, i.e. the machine's throughput when all trials run together.
+    Returns medians over 10-iteration windows (the first two skipped): ``iteration_ms`` (wall time of one
+    iteration of all trials), ``trial_iteration_ms`` (÷ trials), and this process's ``learner_ms`` and
+    ``world_ms`` per iteration (stepping the worlds, or waiting for the world processes).
+    """
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from pursuit.config import apply_overrides
+    from pursuit.learn.run import train_trials
+    from pursuit.settings import RunConfig
+
+    window, skip = 10, 2
+    iterations = window * (skip + max(1, -(-n_steps // window)))
+    base = apply_overrides(RunConfig(), [
+        f'world.render.backend="{backend}"', f'learner.encoder.stage2_form="{stage2_form}"',
+        "learner.encoder.stage2.warmup_it=0", "learner.encoder.stage2.burnin_it=5", "train.controller_start_it=0",
+        f"train.iterations={iterations}", f"train.log_every_it={window}", f"train.threads={threads}",
+        f"train.resume_every_it={window * (iterations // window + 1)}", f"train.eval_every_it={iterations + 1}"])
+    with tempfile.TemporaryDirectory(prefix="pursuit-bench-") as tmp:
+        dirs = [Path(tmp) / f"seed{s}" for s in seeds]
+        cfgs = [replace(base, seed=s) for s in seeds]
+        train_trials(dirs, cfgs, progress=False, groups=groups, world_processes=world_processes)
+        rows = [json.loads(x) for x in (dirs[0] / "metrics.jsonl").read_text().splitlines()][skip:]
+    it_ms = statistics.median(1e3 / r["it_per_s"] for r in rows)
+    return {"trials": len(seeds), "threads": threads, "groups": groups, "world_processes": world_processes,
+            "stage2_form": stage2_form, "iteration_ms": it_ms, "trial_iteration_ms": it_ms / len(seeds),
+            "learner_ms": statistics.median(r["learner_ms"] for r in rows),
+            "world_ms": statistics.median(r["world_ms"] for r in rows)}
+
+
+def _collect(queue, procs) -> list[dict]:
+    """One result per process; a process that dies without one is an error, not a hang."""
+    import queue as queue_mod
+
+    rows: list[dict] = []
+    while len(rows) < len(procs):
+        try:
+            rows.append(queue.get(timeout=5))
+        except queue_mod.Empty:
+            dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise RuntimeError(f"a benchmark trial process failed (exit codes {dead}); its error is above") from None
+    for p in procs:
+        p.join()
+    return rows
+
+
+def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[str, ...] = ("full",)) -> dict:
+    """ms per trial-iteration with ``n_trials`` independent trials at once, in three ways, beside one trial alone
+    (one process, one torch thread), all through the real training loop (:func:`bench_loop`):
+
+    * ``processes``: one spawned process per trial, one torch thread each (how ``pursuit reproduce`` runs a study);
+    * ``batched``: all trials in one process, learners batched, worlds in the process, torch threads = cores;
+    * ``batched_world_processes``: all trials in one process, every world in its own worker process, the trials
+      in two learner groups that take turns, so one group's worlds render while the other group computes.
+      ``world_hidden`` is the share of the worlds' work (trials × the single trial's world time) that this
+      process did not wait for.
     """
     import multiprocessing as mp
+    import os
 
+    cores = os.cpu_count() or 1
     ctx = mp.get_context("spawn")
-
-    def run(n: int) -> list[dict]:
+    out: dict = {"trials": n_trials, "cores": cores}
+    for form in forms:
+        single = bench_loop(backend, [0], n_steps, stage2_form=form)
         start, queue = ctx.Event(), ctx.Queue()
-        procs = [ctx.Process(target=_trial_worker, args=(backend, n_steps, seed, start, queue)) for seed in range(n)]
+        procs = [ctx.Process(target=_trial_worker, args=(backend, n_steps, seed, form, start, queue))
+                 for seed in range(n_trials)]
         for p in procs:
             p.start()
         start.set()
-        rows = [queue.get() for _ in procs]
-        for p in procs:
-            p.join()
-        return rows
-
-    single = run(1)[0]
-    rows = run(n_trials)
-    iteration_ms = statistics.median(r["iteration_ms"] for r in rows)
-    return {"backend": single["backend"], "trials": n_trials, "single_trial_iteration_ms": single["iteration_ms"],
-            "iteration_ms_per_process": iteration_ms, "trial_iteration_ms": iteration_ms / n_trials,
-            "world_ms": statistics.median(r["world_ms"] for r in rows),
-            "learner_ms": statistics.median(r["learner_ms"] for r in rows),
-            "speedup": single["iteration_ms"] / (iteration_ms / n_trials)}
+        rows = _collect(queue, procs)
+        per_process = statistics.median(r["iteration_ms"] for r in rows)
+        modes = {"processes": {"trials": n_trials, "threads": 1, "iteration_ms": per_process,
+                               "trial_iteration_ms": per_process / n_trials,
+                               "learner_ms": statistics.median(r["learner_ms"] for r in rows),
+                               "world_ms": statistics.median(r["world_ms"] for r in rows)},
+                 "batched": bench_loop(backend, list(range(n_trials)), n_steps, threads=min(n_trials, cores),
+                                       stage2_form=form),
+                 "batched_world_processes": bench_loop(backend, list(range(n_trials)), n_steps, threads=1,
+                                                       groups=min(2, n_trials), world_processes=True,
+                                                       stage2_form=form)}
+        wp = modes["batched_world_processes"]
+        wp["world_hidden"] = 1.0 - wp["world_ms"] / (n_trials * single["world_ms"])
+        for row in modes.values():
+            row["speedup"] = single["trial_iteration_ms"] / row["trial_iteration_ms"]
+        out[form] = {"single_trial_iteration_ms": single["trial_iteration_ms"], "single_learner_ms": single["learner_ms"],
+                     "single_world_ms": single["world_ms"], "modes": modes}
+    return out
 
 
 def _guard(fn, backend: str, n: int) -> dict:

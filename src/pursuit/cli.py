@@ -79,7 +79,11 @@ def cmd_bench(args) -> int:
     archs = tuple(a.replace("-", "_") for a in args.architectures.split(","))
     if args.trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {args.trials}")
-    report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")), trials=args.trials)
+    forms = tuple(args.forms.split(","))
+    for form in forms:
+        if form not in ("full", "span"):
+            raise ConfigError(f"--forms takes full and/or span (learner.encoder.stage2_form), got {form!r}")
+    report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")), trials=args.trials, forms=forms)
     print(json.dumps(report, indent=2) if args.json else _format_bench(report))
     return 0
 
@@ -96,10 +100,28 @@ def _format_bench(report: dict) -> str:
         for name, row in report.get(section, {}).items():
             if "error" in row:
                 lines.append(f"{section} {name}: unavailable ({row['error']})")
+            elif section == "trials":
+                lines += _format_trials(name, row)
             else:
                 values = ", ".join(f"{k} {v:.2f}" for k, v in row.items() if isinstance(v, float))
                 lines.append(f"{section} {name}: {values}")
     return "\n".join(lines)
+
+
+def _format_trials(backend: str, result: dict) -> list[str]:
+    lines = []
+    for form, row in result.items():
+        if not isinstance(row, dict):
+            continue
+        lines.append(f"trials {backend} ({form} stage 2), {result['trials']} trials on {result['cores']} cores: one "
+                     f"trial alone {row['single_trial_iteration_ms']:.1f} ms/iteration")
+        for mode, m in row["modes"].items():
+            extra = f", world hidden {m['world_hidden']:.0%}" if "world_hidden" in m else ""
+            limit = f", limit {m['limit_ms']:.1f} (ratio {m['ratio_to_limit']:.2f})" if "limit_ms" in m else ""
+            lines.append(f"  {mode}: {m['trial_iteration_ms']:.1f} ms per trial-iteration (speed-up "
+                         f"{m['speedup']:.2f}; learner {m['learner_ms']:.1f}, world {m['world_ms']:.1f} ms per "
+                         f"iteration{extra}){limit}")
+    return lines
 
 
 def cmd_train(args) -> int:
@@ -291,7 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--architectures", default="predictive,no-prediction,sparse-coding",
                    help="encoder architectures to time")
     p.add_argument("--trials", type=int, default=1,
-                   help="also time this many independent trials at once (one process each), beside one alone")
+                   help="also time this many independent trials at once (processes, batched, batched with world "
+                        "processes), beside one alone")
+    p.add_argument("--forms", default="full", help="stage-2 forms for --trials: full, span or full,span")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -1,16 +1,24 @@
-"""`pursuit bench --trials`: independent trials at once, beside one alone."""
+"""`pursuit bench --trials`: independent trials at once (processes, batched, batched with world processes),
+beside one alone, all through the real training loop."""
 
 from pursuit.bench import bench_trials
-from pursuit.cli import main
+from pursuit.cli import _format_trials, main
 
 
 def test_bench_trials_reports_per_trial_iteration_beside_a_single_trial():
-    row = bench_trials("pybullet", 2, n_steps=3)
-    assert row["trials"] == 2
-    assert row["single_trial_iteration_ms"] > 0 and row["trial_iteration_ms"] > 0
-    assert row["world_ms"] > 0 and row["learner_ms"] > 0 and row["speedup"] > 0
+    result = bench_trials("pybullet", 2, n_steps=3)
+    row = result["full"]
+    assert result["trials"] == 2 and row["single_trial_iteration_ms"] > 0
+    assert set(row["modes"]) == {"processes", "batched", "batched_world_processes"}
+    for mode in row["modes"].values():
+        assert mode["trial_iteration_ms"] > 0 and mode["learner_ms"] > 0 and mode["world_ms"] >= 0
+        assert mode["speedup"] > 0
+    assert row["modes"]["batched_world_processes"]["world_hidden"] <= 1.0
+    assert len(_format_trials("pybullet", result)) == 4
 
 
-def test_bench_refuses_zero_trials(capsys):
+def test_bench_refuses_zero_trials_and_unknown_forms(capsys):
     assert main(["bench", "--trials", "0", "--parts", "world"]) == 2
     assert "--trials must be at least 1" in capsys.readouterr().err
+    assert main(["bench", "--trials", "2", "--forms", "half", "--parts", "world"]) == 2
+    assert "--forms takes full and/or span" in capsys.readouterr().err

@@ -126,8 +126,13 @@ class RunSpec:
 
 
 def config_hash(cfg: RunConfig) -> str:
-    """10 hex digits of the SHA-256 of the resolved config (canonical JSON): equal configs share a cache entry."""
-    text = json.dumps(to_dict(cfg), sort_keys=True, separators=(",", ":"))
+    """10 hex digits of the SHA-256 of the resolved config (canonical JSON): equal configs share a cache entry.
+
+    ``train.device`` is left out: where the learner computes is not part of the experiment (and runs cached
+    before the setting existed keep their names)."""
+    d = to_dict(cfg)
+    d["train"].pop("device", None)
+    text = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from typing import Literal
 
 import numpy as np
 import torch
@@ -49,6 +50,9 @@ class TrainConfig(Validated):
     log_every_it: int = param(500, low=1, doc="metrics window, iterations")
     controller_start_it: int = param(3_000, low=0, doc="eye still and no RL before this: stage 2 pre-learns (TUNING §0.2)")
     threads: int = param(1, low=1, high=256, doc="torch CPU threads")
+    device: Literal["cpu", "cuda", "auto"] = param(
+        "cpu", doc="where the learner computes: cpu, cuda, or auto (cuda when torch sees a GPU); the world and the "
+        "policy's random streams stay on the CPU, so a run starts from the same state on every device")
     divergence_limit: float = param(1e6, low=1.0, doc="stop when |TD error| or a feature exceeds this")
 
     def _check(self) -> None:
@@ -88,6 +92,28 @@ class LearnerState:
     @property
     def n_trials(self) -> int:
         return int(self.has_prev.shape[0])
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device for ``train.device``: "auto" is CUDA when torch sees a GPU, else the CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        from pursuit.config import ConfigError
+
+        raise ConfigError("train.device = \"cuda\" but torch sees no CUDA device (torch.cuda.is_available() is False: "
+                          "no GPU or driver, or a CPU build of torch); use \"cpu\" or \"auto\"")
+    return torch.device(name)
+
+
+def to_device(obj, device: torch.device | str):
+    """A learner state (or any part of it) with every tensor on ``device``; layouts are kept and generators stay on
+    the CPU (they only draw the actions)."""
+    if isinstance(obj, Tensor):
+        return obj.to(device)
+    if is_dataclass(obj):
+        return type(obj)(**{f.name: to_device(getattr(obj, f.name), device) for f in fields(obj)})
+    return obj
 
 
 def init_learner(cfg: LearnerConfig, seed: int | list[int]) -> LearnerState:
@@ -175,6 +201,8 @@ def learner_step(
         greedy: most probable action instead of a sample.
         visual_off: replace the normalised φ_v by 0, its expected value ("proprioception only", ALGORITHMS §9.1).
     """
+    dev = st.has_prev.device
+    windows, proprio, reset = windows.to(dev), proprio.to(dev), reset.to(dev)  # one copy per step on a GPU
     encoder = reset_streams(st.encoder, reset) if bool(reset.any()) else st.encoder
     pcfg = cfg.proprio_norm if learn else replace(cfg.proprio_norm, learn=False)
     phi_p, u, proprio_norm = feat.proprio_features(pcfg, st.proprio_norm, proprio)
@@ -183,15 +211,15 @@ def learner_step(
     visual_norm = feat.update_norm(vcfg, st.visual_norm, enc.phi_v)
     phi_v = torch.zeros_like(enc.phi_v) if visual_off else feat.normalise(vcfg, visual_norm, enc.phi_v)
     features = torch.cat([phi_v, phi_p], dim=-1)
-    nac, diag = st.nac, {"td_error": torch.zeros(len(reset))}
+    nac, diag = st.nac, {"td_error": torch.zeros(len(reset), device=dev)}
     allowed = st.has_prev & enc.valid
     if learn and bool(allowed.any()):
         nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed)
     fwd = actor_forward(cfg.controller.actor, nac.theta, phi_v, phi_p)
-    if act:  # each trial draws from its own stream, so a trial's actions do not depend on the others
-        actions = torch.cat([sample_actions(fwd.probs[i:i + 1], gen, greedy=greedy)
-                             for i, gen in enumerate(st.policy_gens)])
-        psi = log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions) if learn else st.psi_prev
+    if act:  # each trial draws from its own (CPU) stream, so a trial's actions do not depend on the others
+        probs = fwd.probs.cpu()
+        actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
+        psi = log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)) if learn else st.psi_prev
     else:
         actions = torch.full(fwd.probs.shape[:2], NO_OP, dtype=torch.int64)
         psi = st.psi_prev

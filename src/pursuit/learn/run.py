@@ -30,8 +30,10 @@ from pursuit.learn.loop import (
     init_learner,
     learner_step,
     observation_tensors,
+    resolve_device,
     select_learner,
     stack_learners,
+    to_device,
     step_metrics,
     window_diagnostics,
     window_row,
@@ -218,7 +220,8 @@ def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None
         worlds = [World(c.world, seed=c.seed) for c in cfgs]
     try:
         start, singles = _start_states(run_dirs, cfgs, worlds, resume)
-        learners = [stack_learners([singles[i] for i in m]) for m in members]
+        device = resolve_device(cfgs[0].train.device)
+        learners = [to_device(stack_learners([singles[i] for i in m]), device) for m in members]
         _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progress, stop_at, on_window)
     finally:
         for world in worlds:
