@@ -4,8 +4,8 @@ matmul throughput, so that figures can be read as ratios to what the hardware al
 from __future__ import annotations
 
 import statistics
-from dataclasses import replace
 import time
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np

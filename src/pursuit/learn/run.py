@@ -33,8 +33,8 @@ from pursuit.learn.loop import (
     resolve_device,
     select_learner,
     stack_learners,
-    to_device,
     step_metrics,
+    to_device,
     window_diagnostics,
     window_row,
 )
