@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 
 from pursuit.config import ConfigError
 
@@ -124,17 +125,31 @@ def _format_trials(backend: str, result: dict) -> list[str]:
     return lines
 
 
+def _trial_folders(folder: Path) -> list[Path]:
+    """The run folders of ``train --seeds`` inside ``folder`` (``seed<k>``, in seed order), or [] if none."""
+    found = [d for d in folder.glob("seed*") if (d / "config.toml").exists() and d.name[4:].isdigit()]
+    return sorted(found, key=lambda d: int(d.name[4:]))
+
+
 def cmd_train(args) -> int:
-    from pursuit.learn.run import DivergenceError, train
+    from dataclasses import replace
+
+    from pursuit.learn.run import DivergenceError, train_trials
     from pursuit.settings import resolve_config
 
     if args.resume:
-        if args.config or args.overrides or args.architecture or args.seed is not None or args.iterations:
+        if args.config or args.overrides or args.architecture or args.seed is not None or args.iterations or args.seeds:
             raise ConfigError("--resume continues a run with its own config.toml; do not pass settings with it")
-        run_dir, cfg = args.resume, None
+        folder = Path(args.resume)
+        run_dirs = [folder] if (folder / "config.toml").exists() else _trial_folders(folder)
+        if not run_dirs:
+            raise ConfigError(f"cannot resume {folder}: it holds neither config.toml nor seed<k>/config.toml folders")
+        cfgs = None
     else:
         if not args.out:
             raise ConfigError("give --out RUN (a new run folder) or --resume RUN")
+        if args.seeds and args.seed is not None:
+            raise ConfigError("give --seed or --seeds, not both")
         overrides = list(args.overrides)
         if args.architecture:
             overrides.append("learner.encoder.architecture=" + args.architecture.replace("-", "_"))
@@ -142,13 +157,23 @@ def cmd_train(args) -> int:
             overrides.append(f"seed={args.seed}")
         if args.iterations is not None:
             overrides.append(f"train.iterations={args.iterations}")
-        run_dir, cfg = args.out, resolve_config(args.config, overrides)
+        cfg = resolve_config(args.config, overrides)
+        if args.seeds:
+            try:
+                seeds = [int(x) for x in args.seeds.split(",")]
+            except ValueError:
+                raise ConfigError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {args.seeds!r}") from None
+            run_dirs = [Path(args.out) / f"seed{k}" for k in seeds]
+            cfgs = [replace(cfg, seed=k) for k in seeds]
+        else:
+            run_dirs, cfgs = [Path(args.out)], [cfg]
     try:
-        train(run_dir, cfg, resume=bool(args.resume), progress=not args.quiet)
+        train_trials(run_dirs, cfgs, resume=bool(args.resume), progress=not args.quiet, groups=args.groups,
+                     world_processes=args.world_processes)
     except DivergenceError as err:
         print(f"pursuit: {err}", file=sys.stderr)
         return 3
-    print(f"run finished: {run_dir}")
+    print("run finished: " + ", ".join(map(str, run_dirs)))
     return 0
 
 
@@ -342,6 +367,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--architecture", choices=["predictive", "no-prediction", "sparse-coding"])
     p.add_argument("--seed", type=int)
+    p.add_argument("--seeds", help="train these independent trials together in one process (e.g. 0,1,2), one run "
+                   "folder OUT/seed<k> each, each exactly as if trained alone; --resume OUT continues them")
+    p.add_argument("--groups", type=int, default=1, help="with --seeds: learner batches that take turns")
+    p.add_argument("--world-processes", action="store_true",
+                   help="run each world in its own process, rendering while the learner computes")
     p.add_argument("--iterations", type=int)
     p.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
     p.set_defaults(func=cmd_train)
