@@ -54,7 +54,7 @@ def bench_world(backend: str, n_steps: int = 100, seed: int = 0) -> dict[str, fl
 
 def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] = ("predictive",),
               parts: tuple[str, ...] = ("world", "encoder", "training"), trials: int = 1,
-              forms: tuple[str, ...] = ("full",)) -> dict:
+              forms: tuple[str, ...] = ("full",), device: str = "cpu") -> dict:
     """All benchmarks; a backend that cannot start is reported with its error instead of numbers.
 
     ``world``: ms per env step and per render for each backend; ``encoder``: ms per component per architecture
@@ -71,14 +71,16 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
                                                      "paper_pan": 0.7337, "paper_tilt": 0.6387}
     if "encoder" in parts:
         from pursuit.encoder.pathway import EncoderConfig, bench_encoder
+        from pursuit.learn.loop import resolve_device
 
-        report["encoder"] = {a: bench_encoder(EncoderConfig(architecture=a), n_iter=max(10, n_steps // 4))
-                             for a in architectures}
+        dev = resolve_device(device)
+        report["encoder"] = {a: {**bench_encoder(EncoderConfig(architecture=a), n_iter=max(10, n_steps // 4),
+                                                 device=dev), "device": str(dev)} for a in architectures}
     if "training" in parts:
         report["training"] = {b: _guard(bench_training, b, max(20, n_steps // 2)) for b in backends}
         _add_limits(report)
     if trials > 1:
-        report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms), b, max(20, n_steps // 2))
+        report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms, device), b, max(20, n_steps // 2))
                             for b in backends}
         _add_trial_limits(report)
     return report
@@ -124,14 +126,14 @@ def _add_limits(report: dict) -> None:
             row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
 
 
-def _trial_worker(backend: str, n_steps: int, seed: int, form: str, start_event, queue) -> None:
+def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str, start_event, queue) -> None:
     """One trial of the "processes" mode of :func:`bench_trials` (a spawned process, one torch thread)."""
     start_event.wait()
-    queue.put(bench_loop(backend, [seed], n_steps, stage2_form=form))
+    queue.put(bench_loop(backend, [seed], n_steps, stage2_form=form, device=device))
 
 
 def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, groups: int = 1,
-               world_processes: bool = False, stage2_form: str = "full") -> dict:
+               world_processes: bool = False, stage2_form: str = "full", device: str = "cpu") -> dict:
     """Time the real training loop (:func:`pursuit.learn.run.train_trials`) for ``len(seeds)`` trials in this
     process, in a temporary folder, past the stage-2 warm-up and burn-in (stage-2 learning and the NAC included).
 
@@ -152,6 +154,7 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
     base = apply_overrides(RunConfig(), [
         f'world.render.backend="{backend}"', f'learner.encoder.stage2_form="{stage2_form}"',
         "learner.encoder.stage2.warmup_it=0", "learner.encoder.stage2.burnin_it=5", "train.controller_start_it=0",
+        f'train.device="{device}"',
         f"train.iterations={iterations}", f"train.log_every_it={window}", f"train.threads={threads}",
         f"train.resume_every_it={window * (iterations // window + 1)}", f"train.eval_every_it={iterations + 1}"])
     with tempfile.TemporaryDirectory(prefix="pursuit-bench-") as tmp:
@@ -161,7 +164,7 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
         rows = [json.loads(x) for x in (dirs[0] / "metrics.jsonl").read_text().splitlines()][skip:]
     it_ms = statistics.median(1e3 / r["it_per_s"] for r in rows)
     return {"trials": len(seeds), "threads": threads, "groups": groups, "world_processes": world_processes,
-            "stage2_form": stage2_form, "iteration_ms": it_ms, "trial_iteration_ms": it_ms / len(seeds),
+            "stage2_form": stage2_form, "device": device, "iteration_ms": it_ms, "trial_iteration_ms": it_ms / len(seeds),
             "learner_ms": statistics.median(r["learner_ms"] for r in rows),
             "world_ms": statistics.median(r["world_ms"] for r in rows)}
 
@@ -183,7 +186,8 @@ def _collect(queue, procs) -> list[dict]:
     return rows
 
 
-def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[str, ...] = ("full",)) -> dict:
+def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[str, ...] = ("full",),
+                 device: str = "cpu") -> dict:
     """ms per trial-iteration with ``n_trials`` independent trials at once, in three ways, beside one trial alone
     (one process, one torch thread), all through the real training loop (:func:`bench_loop`):
 
@@ -199,11 +203,11 @@ def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[s
 
     cores = os.cpu_count() or 1
     ctx = mp.get_context("spawn")
-    out: dict = {"trials": n_trials, "cores": cores}
+    out: dict = {"trials": n_trials, "cores": cores, "device": device}
     for form in forms:
-        single = bench_loop(backend, [0], n_steps, stage2_form=form)
+        single = bench_loop(backend, [0], n_steps, stage2_form=form, device=device)
         start, queue = ctx.Event(), ctx.Queue()
-        procs = [ctx.Process(target=_trial_worker, args=(backend, n_steps, seed, form, start, queue))
+        procs = [ctx.Process(target=_trial_worker, args=(backend, n_steps, seed, form, device, start, queue))
                  for seed in range(n_trials)]
         for p in procs:
             p.start()
@@ -215,10 +219,10 @@ def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[s
                                "learner_ms": statistics.median(r["learner_ms"] for r in rows),
                                "world_ms": statistics.median(r["world_ms"] for r in rows)},
                  "batched": bench_loop(backend, list(range(n_trials)), n_steps, threads=min(n_trials, cores),
-                                       stage2_form=form),
+                                       stage2_form=form, device=device),
                  "batched_world_processes": bench_loop(backend, list(range(n_trials)), n_steps, threads=1,
                                                        groups=min(2, n_trials), world_processes=True,
-                                                       stage2_form=form)}
+                                                       stage2_form=form, device=device)}
         wp = modes["batched_world_processes"]
         wp["world_hidden"] = 1.0 - wp["world_ms"] / (n_trials * single["world_ms"])
         for row in modes.values():

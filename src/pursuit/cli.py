@@ -84,7 +84,8 @@ def cmd_bench(args) -> int:
     for form in forms:
         if form not in ("full", "span"):
             raise ConfigError(f"--forms takes full and/or span (learner.encoder.stage2_form), got {form!r}")
-    report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")), trials=args.trials, forms=forms)
+    report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")), trials=args.trials, forms=forms,
+                       device=args.device)
     print(json.dumps(report, indent=2) if args.json else _format_bench(report))
     return 0
 
@@ -341,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also time this many independent trials at once (processes, batched, batched with world "
                         "processes), beside one alone")
     p.add_argument("--forms", default="full", help="stage-2 forms for --trials: full, span or full,span")
+    p.add_argument("--device", choices=["cpu", "cuda", "auto"], default="cpu",
+                   help="where the learner computes in the encoder and --trials timings (train.device)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
