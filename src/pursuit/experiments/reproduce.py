@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 from pursuit.config import ConfigError, load_toml, save_toml, to_dict
 from pursuit.experiments import backends
-from pursuit.experiments.study import StudyConfig, grid, read_status, run_folder, run_pipeline
+from pursuit.experiments.study import StudyConfig, grid, read_status, run_folder, run_pipeline, train_group
 
 
 def prepare_study(out: str | Path, study: StudyConfig) -> Path:
@@ -59,6 +60,14 @@ class Progress:
             self.last_line, self.last_time = line, now
 
 
+def _train_groups(specs: list, size: int) -> list[list]:
+    """Consecutive trials of each architecture, ``size`` at a time (they may differ only in the seed)."""
+    by_arch: dict[str, list] = {}
+    for spec in specs:
+        by_arch.setdefault(spec.architecture, []).append(spec)
+    return [runs[i:i + size] for runs in by_arch.values() for i in range(0, len(runs), size)]
+
+
 def reproduce(out: str | Path, study: StudyConfig, backend: str = "local", workers: int = 2,
               address: str | None = None, train_only: bool = False, figures: bool = True) -> Path:
     """Run the study in ``out`` (see the module doc); returns the report's path (or ``out`` with train_only)."""
@@ -66,14 +75,17 @@ def reproduce(out: str | Path, study: StudyConfig, backend: str = "local", worke
     specs = grid(study)
     dirs = {spec.run_id: run_folder(out, spec) for spec in specs}
     study_dict = to_dict(study)
-    jobs = [(spec.run_id, (str(dirs[spec.run_id]), to_dict(spec.config), study_dict, train_only)) for spec in specs]
-    progress = Progress(dirs)
-    if backend == "local":
-        backends.run_local(run_pipeline, jobs, workers, progress)
-    elif backend == "ray":
-        backends.run_ray(run_pipeline, jobs, workers, progress, address=address)
-    else:
+    if backend not in ("local", "ray"):
         raise ConfigError(f"unknown backend {backend!r}; choose local or ray")
+    run = backends.run_local if backend == "local" else partial(backends.run_ray, address=address)
+    if study.trials_per_process > 1:  # train the groups first; the pipeline then finds the runs trained
+        groups = _train_groups(specs, study.trials_per_process)
+        train_jobs = [("+".join(s.run_id for s in g), ([str(dirs[s.run_id]) for s in g],
+                                                       [to_dict(s.config) for s in g])) for g in groups]
+        run(train_group, train_jobs, workers, Progress({name: dirs[g[0].run_id] for (name, _), g
+                                                        in zip(train_jobs, groups, strict=True)}))
+    jobs = [(spec.run_id, (str(dirs[spec.run_id]), to_dict(spec.config), study_dict, train_only)) for spec in specs]
+    run(run_pipeline, jobs, workers, Progress(dirs))
     if train_only:
         return out
     from pursuit.reports.study_report import write_report

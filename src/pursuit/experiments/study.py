@@ -74,6 +74,10 @@ class StudyConfig(Validated):
     prediction: PredictionAccuracyConfig = field(default_factory=PredictionAccuracyConfig)
     gratings: GratingConfig = field(default_factory=GratingConfig)
     threads: int = param(1, low=1, doc="torch threads per run (one run per worker)")
+    trials_per_process: int = param(
+        1, low=1, doc="train this many trials of an architecture together in one process (train_trials, each run "
+        "still bit-equal to training it alone); worth it where the learner runs on a GPU (train.device in "
+        "run_overrides), not on a few CPU cores, where one run per process is faster (pursuit bench --trials)")
 
     def _check(self) -> None:
         unknown = [a for a in self.architectures if a not in ARCHITECTURES]
@@ -165,6 +169,47 @@ def read_status(run_dir: Path) -> dict:
         return json.loads((run_dir / "status.json").read_text())
     except (OSError, ValueError):
         return {}
+
+
+def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
+    """Train the runs of one group together (``trials_per_process``), resuming where they stopped; runs already
+    trained are left alone, and runs at different resume points are trained in separate batches. Top-level and
+    fed plain dicts, like :func:`run_pipeline`."""
+    import logging
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from pursuit.config import from_dict
+    from pursuit.learn.checkpoint import load_checkpoint
+    from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train_trials
+
+    logging.basicConfig(level=logging.WARNING)
+    batches: dict[int, list[tuple[Path, RunConfig]]] = {}
+    for d, c in zip(run_dirs, run_cfgs, strict=True):
+        path, cfg = Path(d), from_dict(RunConfig, c)
+        if cfg.train.iterations in list_eval_checkpoints(path):
+            continue
+        start = 0
+        if (path / RESUME_FILE).exists():
+            start = int(load_checkpoint(path / RESUME_FILE, kind="resume")["iteration"])
+        batches.setdefault(start, []).append((path, cfg))
+    for start, members in sorted(batches.items()):
+        paths = [m[0] for m in members]
+        resume = any((p / "config.toml").exists() for p in paths)
+        for p in paths:
+            p.mkdir(parents=True, exist_ok=True)
+            write_status(p, "train")
+        total = members[0][1].train.iterations
+
+        def on_window(it: int, paths=paths, total=total) -> None:
+            for p in paths:
+                write_status(p, "train", iteration=it, of=total)
+
+        train_trials(paths, None if resume else [m[1] for m in members], resume=resume, progress=False,
+                     on_window=on_window)
+        for p in paths:
+            write_status(p, "trained")
+    return {}
 
 
 def run_pipeline(run_dir: str, run_cfg: dict, study_cfg: dict, train_only: bool = False) -> dict:
