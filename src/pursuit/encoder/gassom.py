@@ -85,7 +85,8 @@ class GassomState:
         log_trans: (S,N,N) float32, log a_ij; row i = previous node, column j = next node (row-stochastic A).
         trans_stats: (S,N,N) float32, online-EM sufficient statistics (joint two-slice mass; §3.6).
         step: (S,) int64, updates applied per scale (drives the schedules of §3.5). Per scale because the S
-            axis also holds independent trials (:mod:`pursuit.encoder.trials`), which may skip different steps.
+            axis may also hold independent trials (:func:`pursuit.encoder.pathway.stack_trials`), which may skip
+            different steps.
     """
 
     bases: Tensor
@@ -362,7 +363,8 @@ def update(
             transition update ("do not update on the first step after a reset", §3.6).
         scale_mask: (S,) bool, the scales that learn; the others keep their state and step exactly (None = all).
             The update is computed for every scale and the others' results are dropped, so that a scale's
-            result never depends on the other scales (trials held along S, :mod:`pursuit.encoder.trials`).
+            result never depends on the other scales (trials held along S,
+            :func:`pursuit.encoder.pathway.stack_trials`).
 
     Returns:
         A new GassomState.
@@ -416,7 +418,8 @@ def load_state(d: dict[str, Tensor], device: str | torch.device | None = None) -
         bases=bases.to(torch.float32),
         log_trans=log_trans,
         trans_stats=stats,
-        step=mv(d["step"]).to(torch.int64).reshape(-1).expand(s).clone(),  # files before 0.2 hold one count
+        # files written before the trial axis hold one count for all scales
+        step=mv(d["step"]).to(torch.int64).reshape(-1).expand(s).clone(),
     )
 
 
