@@ -142,6 +142,7 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
     ``world_ms`` per iteration (stepping the worlds, or waiting for the world processes).
     """
     import json
+    import logging
     import tempfile
     from pathlib import Path
 
@@ -160,7 +161,13 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
     with tempfile.TemporaryDirectory(prefix="pursuit-bench-") as tmp:
         dirs = [Path(tmp) / f"seed{s}" for s in seeds]
         cfgs = [replace(base, seed=s) for s in seeds]
-        train_trials(dirs, cfgs, progress=False, groups=groups, world_processes=world_processes)
+        run_log = logging.getLogger("pursuit.learn.run")
+        level = run_log.level
+        run_log.setLevel(logging.WARNING)  # the loop's per-window progress lines are noise here
+        try:
+            train_trials(dirs, cfgs, progress=False, groups=groups, world_processes=world_processes)
+        finally:
+            run_log.setLevel(level)
         rows = [json.loads(x) for x in (dirs[0] / "metrics.jsonl").read_text().splitlines()][skip:]
     it_ms = statistics.median(1e3 / r["it_per_s"] for r in rows)
     return {"trials": len(seeds), "threads": threads, "groups": groups, "world_processes": world_processes,
