@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 from test_train_evaluate import short_config
 
@@ -40,6 +41,10 @@ def test_conditions_remove_what_they_claim(tmp_path, monkeypatch):
                     assert torch.equal(proprio[0, :4], torch.from_numpy(rest)) and not proprio[0, 4:12].any()
                 else:
                     assert np.allclose(proprio[0, :4].numpy(), case.arm_deg[k], atol=1e-4)
+        # the still eye from kinematics alone is what rendering the trajectory with the eye held still measures
+        still = ev.run_case(world, ev.frozen_learner_config(cfg.learner), learner, case, "vision_proprio", True, 0,
+                            still_eye=True)["rmse"]
+        assert ev.still_eye_rmse(world, case) == pytest.approx(still, rel=1e-6)  # run_case keeps float32 traces
     finally:
         world.close()
 

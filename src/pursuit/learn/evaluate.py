@@ -120,8 +120,7 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
             out[f"{condition}/{mode}"] = _summary(rmses)
             if progress:
                 progress(f"{condition}/{mode}", out[f"{condition}/{mode}"])
-    still = [run_case(world, frozen, learner, c, "vision_proprio", True, 0, still_eye=True)["rmse"] for c in cases]
-    out["still_eye"] = _summary(still)
+    out["still_eye"] = _summary([still_eye_rmse(world, c) for c in cases])
     return out
 
 
