@@ -58,6 +58,6 @@ def response(target_velocity: np.ndarray, eye_velocity: np.ndarray, cycles_per_s
     fit = sine_fit(np.stack([tv, ev]), cycles_per_sample)
     a_t, a_e = float(fit["amplitude"][0]), float(fit["amplitude"][1])
     return {"gain": a_e / a_t if a_t > 0 else float("nan"),
-            "phase_deg": float(phase_difference_deg(np.degrees(fit["phase_rad"][1]), np.degrees(fit["phase_rad"][0]))),
+            "phase_deg": float(phase_difference_deg(fit["phase_rad"][1], fit["phase_rad"][0], unit="rad")),
             "target_amplitude": a_t, "eye_amplitude": a_e,
             "tilt_rms": float(np.sqrt(np.mean(eye_velocity[skip:, 1] ** 2)))}

@@ -59,12 +59,12 @@ def paired_comparison(reference, other) -> dict[str, float | int]:
     diff = oth - ref
     mean_diff = float(diff.mean())
     sd_diff = float(diff.std(ddof=1))
-    t = _ratio(mean_diff, sd_diff / np.sqrt(n))
-    if np.isnan(t):
-        p = 1.0  # every difference is exactly 0: no evidence of any difference
-    else:
-        # two-sided: twice the upper tail of |t| (sf(inf) = 0 cleanly, so zero-variance differences give p = 0)
-        p = float(2.0 * sps.t.sf(abs(t), df=n - 1))
+    if sd_diff > 0:
+        res = sps.ttest_rel(oth, ref)
+        t, p = float(res.statistic), float(res.pvalue)
+    else:  # scipy warns and gives NaN here; all-equal differences are certain (p = 0) unless all are 0 (p = 1)
+        t = _ratio(mean_diff, 0.0)
+        p = 1.0 if np.isnan(t) else 0.0
     pooled_sd = float(np.sqrt((ref.var(ddof=1) + oth.var(ddof=1)) / 2.0))
     return {
         "n": n,

@@ -313,7 +313,6 @@ def fig_heatmaps(runs: list[RunArtifacts], out_dir: Path, half_width_m: float = 
         # median, not RMS: a gaze nearly parallel to the palm meets its plane metres away
         spread = float(np.median(np.hypot(*pts[finite].T))) if finite.any() else float("nan")
         numbers[f"{condition}/spread_m"] = spread
-        numbers[f"{condition}/on_hand_4cm"] = float(np.mean(np.hypot(*pts[finite].T) <= 0.04)) if finite.any() else 0.0
         ax.set(xlabel="palm x (cm)", ylabel="palm y (cm)", title=f"{LABELS[condition]}\nmedian distance {spread * 100:.1f} cm")
         rows += [[condition, float(edges[i]), float(edges[j]), int(h[i, j])] for i in range(bins) for j in range(bins)
                  if h[i, j] > 0]
