@@ -146,6 +146,18 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return out
 
 
+def differing_keys(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two :func:`to_dict` trees (missing on one side counts), sorted."""
+    keys = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            keys += differing_keys(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            keys.append(f"{prefix}{k}")
+    return keys
+
+
 def _coerce(key: str, value: Any, tp: Any) -> Any:
     """Convert TOML/CLI data to the declared field type, strictly (no silent truncation)."""
     origin = get_origin(tp)
@@ -268,6 +280,7 @@ __all__ = [
     "Validated",
     "apply_overrides",
     "describe",
+    "differing_keys",
     "from_dict",
     "load_toml",
     "param",

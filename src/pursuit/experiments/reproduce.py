@@ -16,7 +16,7 @@ import time
 from functools import partial
 from pathlib import Path
 
-from pursuit.config import ConfigError, load_toml, save_toml, to_dict
+from pursuit.config import ConfigError, differing_keys, load_toml, save_toml, to_dict
 from pursuit.experiments import backends
 from pursuit.experiments.study import StudyConfig, grid, read_status, run_folder, run_pipeline, train_group
 
@@ -27,8 +27,8 @@ def prepare_study(out: str | Path, study: StudyConfig) -> Path:
     path = out / "study.toml"
     if path.exists():
         existing = load_toml(StudyConfig, path)
-        if to_dict(existing) != to_dict(study):
-            changed = sorted(k for k, v in to_dict(study).items() if to_dict(existing).get(k) != v)
+        changed = differing_keys(to_dict(existing), to_dict(study))
+        if changed:
             raise ConfigError(f"{out} holds a study with other settings (differs in: {', '.join(changed)}); "
                               f"use another --out folder or the same --scale and --set values")
     else:

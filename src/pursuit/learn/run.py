@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from pursuit import __version__
-from pursuit.config import ConfigError, load_toml, save_toml, to_dict
+from pursuit.config import ConfigError, differing_keys, load_toml, save_toml, to_dict
 from pursuit.control.nac import NacState
 from pursuit.encoder import features as feat
 from pursuit.encoder import pathway
@@ -168,23 +168,12 @@ def check_batchable(cfgs: list[RunConfig]) -> None:
         other = to_dict(cfg)
         other.pop("seed")
         if other != ref:
-            keys = _differing_keys(ref, other)
+            keys = differing_keys(ref, other)
             raise ConfigError(f"trials trained together may differ only in the seed; these settings differ: "
                               f"{', '.join(keys)}")
     seeds = [c.seed for c in cfgs]
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"trials trained together need distinct seeds, got {seeds}")
-
-
-def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
-    keys = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            keys += _differing_keys(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            keys.append(f"{prefix}{k}")
-    return keys
 
 
 def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None, resume: bool = False,
