@@ -172,9 +172,10 @@ def read_status(run_dir: Path) -> dict:
 
 
 def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
-    """Train the runs of one group together (``trials_per_process``), resuming where they stopped; runs already
-    trained are left alone, and runs at different resume points are trained in separate batches. Top-level and
-    fed plain dicts, like :func:`run_pipeline`."""
+    """Train runs together in one process (``trials_per_process``; one run alone is the ordinary case), each
+    resuming where it stopped; finished runs are left alone, and runs that cannot continue together (other
+    resume points, or a folder not yet created beside one that was) go in separate batches. Top-level and fed
+    plain dicts, like :func:`run_pipeline`."""
     import logging
     import os
 
@@ -184,22 +185,20 @@ def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
     from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train_trials
 
     logging.basicConfig(level=logging.WARNING)
-    batches: dict[int, list[tuple[Path, RunConfig]]] = {}
+    batches: dict[tuple[int, bool], list[tuple[Path, RunConfig]]] = {}
     for d, c in zip(run_dirs, run_cfgs, strict=True):
         path, cfg = Path(d), from_dict(RunConfig, c)
         if cfg.train.iterations in list_eval_checkpoints(path):
             continue
-        start = 0
-        if (path / RESUME_FILE).exists():
-            start = int(load_checkpoint(path / RESUME_FILE, kind="resume")["iteration"])
-        batches.setdefault(start, []).append((path, cfg))
-    for start, members in sorted(batches.items()):
+        resume_file = path / RESUME_FILE
+        start = int(load_checkpoint(resume_file, kind="resume")["iteration"]) if resume_file.exists() else 0
+        batches.setdefault((start, (path / "config.toml").exists()), []).append((path, cfg))
+    for (_, resume), members in sorted(batches.items()):
         paths = [m[0] for m in members]
-        resume = any((p / "config.toml").exists() for p in paths)
+        total = members[0][1].train.iterations
         for p in paths:
             p.mkdir(parents=True, exist_ok=True)
             write_status(p, "train")
-        total = members[0][1].train.iterations
 
         def on_window(it: int, paths=paths, total=total) -> None:
             for p in paths:
@@ -207,37 +206,25 @@ def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
 
         train_trials(paths, None if resume else [m[1] for m in members], resume=resume, progress=False,
                      on_window=on_window)
-        for p in paths:
-            write_status(p, "trained")
+    for d in run_dirs:
+        write_status(Path(d), "trained")
     return {}
 
 
 def run_pipeline(run_dir: str, run_cfg: dict, study_cfg: dict, train_only: bool = False) -> dict:
     """Train one run (resuming or skipping as needed), then compute its missing analyses. Top-level and fed
     plain dicts so that process pools and Ray can ship it. Returns the run's analysis summary."""
-    import logging
-    import os
-
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
     from pursuit.config import from_dict
     from pursuit.experiments import analyses
-    from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train
 
-    logging.basicConfig(level=logging.WARNING)
-    cfg, study = from_dict(RunConfig, run_cfg), from_dict(StudyConfig, study_cfg)
-    torch.set_num_threads(cfg.train.threads)
-    path = Path(run_dir)
-    path.mkdir(parents=True, exist_ok=True)
-    if cfg.train.iterations not in list_eval_checkpoints(path):
-        write_status(path, "train")
-        resume = (path / RESUME_FILE).exists() or (path / "config.toml").exists()
-        train(path, None if resume else cfg, resume=resume, progress=False,
-              on_window=lambda it: write_status(path, "train", iteration=it, of=cfg.train.iterations))
+    train_group([run_dir], [run_cfg])
     if train_only:
-        write_status(path, "trained")
         return {}
+    study = from_dict(StudyConfig, study_cfg)
+    torch.set_num_threads(from_dict(RunConfig, run_cfg).train.threads)
+    path = Path(run_dir)
     summary = analyses.analyse_run(path, study, on_stage=lambda name: write_status(path, name))
     write_status(path, "done")
     return summary
