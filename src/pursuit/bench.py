@@ -77,7 +77,10 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
         report["encoder"] = {a: {**bench_encoder(EncoderConfig(architecture=a), n_iter=max(10, n_steps // 4),
                                                  device=dev), "device": str(dev)} for a in architectures}
     if "training" in parts:
-        report["training"] = {b: _guard(bench_training, b, max(20, n_steps // 2)) for b in backends}
+        threads = torch.get_num_threads()
+        report["training"] = {b: _guard(lambda b_, n_: {"backend": b_, "architecture": "predictive",
+                                                          **bench_loop(b_, [0], n_, threads=threads)},
+                                        b, max(20, n_steps // 2)) for b in backends}
         _add_limits(report)
     if trials > 1:
         report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms, device), b, max(20, n_steps // 2))
@@ -162,12 +165,13 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
         dirs = [Path(tmp) / f"seed{s}" for s in seeds]
         cfgs = [replace(base, seed=s) for s in seeds]
         run_log = logging.getLogger("pursuit.learn.run")
-        level = run_log.level
+        level, torch_threads = run_log.level, torch.get_num_threads()
         run_log.setLevel(logging.WARNING)  # the loop's per-window progress lines are noise here
         try:
             train_trials(dirs, cfgs, progress=False, groups=groups, world_processes=world_processes)
-        finally:
+        finally:  # the loop sets train.threads; leave the caller's setting as it was
             run_log.setLevel(level)
+            torch.set_num_threads(torch_threads)
         rows = [json.loads(x) for x in (dirs[0] / "metrics.jsonl").read_text().splitlines()][skip:]
     it_ms = statistics.median(1e3 / r["it_per_s"] for r in rows)
     return {"trials": len(seeds), "threads": threads, "groups": groups, "world_processes": world_processes,
@@ -244,39 +248,3 @@ def _guard(fn, backend: str, n: int) -> dict:
         return fn(backend, n)
     except Exception as err:  # noqa: BLE001 - report, don't crash the whole benchmark
         return {"error": f"{type(err).__name__}: {err}"}
-
-
-def bench_training(backend: str, n_steps: int = 100, seed: int = 0, architecture: str = "predictive") -> dict:
-    """ms per training iteration, all included (render, senses, encoder with learning, NAC), split into the
-    world's share (kinematics + render + senses) and the learner's share.
-
-    The learner is taken past the stage-2 warm-up and burn-in first, so the timed steps include stage-2 learning.
-    """
-    from pursuit.config import apply_overrides
-    from pursuit.learn.loop import init_learner, learner_step, observation_tensors
-    from pursuit.settings import RunConfig
-    from pursuit.world.scene import World
-
-    cfg = apply_overrides(RunConfig(), [f'world.render.backend="{backend}"',
-                                        f'learner.encoder.architecture="{architecture}"',
-                                        "learner.encoder.stage2.warmup_it=0", "learner.encoder.stage2.burnin_it=5"])
-    world = World(cfg.world, seed=seed)
-    learner = init_learner(cfg.learner, seed)
-    step = world.observe()
-    world_ms, learner_ms = [], []
-    try:
-        for i in range(n_steps + 10):
-            t0 = time.perf_counter()
-            windows, proprio, reset = observation_tensors([step])
-            decision, learner = learner_step(cfg.learner, learner, windows, proprio, reset)
-            t1 = time.perf_counter()
-            step = world.step(decision.actions[0])
-            t2 = time.perf_counter()
-            if i >= 10:  # past the burn-in
-                learner_ms.append((t1 - t0) * 1e3)
-                world_ms.append((t2 - t1) * 1e3)
-    finally:
-        world.close()
-    w, lr = statistics.median(world_ms), statistics.median(learner_ms)
-    return {"backend": backend, "architecture": architecture, "world_ms": w, "learner_ms": lr,
-            "iteration_ms": statistics.median([a + b for a, b in zip(world_ms, learner_ms)])}

@@ -13,7 +13,8 @@ def test_bench_trials_reports_per_trial_iteration_beside_a_single_trial():
     for mode in row["modes"].values():
         assert mode["trial_iteration_ms"] > 0 and mode["learner_ms"] > 0 and mode["world_ms"] >= 0
         assert mode["speedup"] > 0
-    assert row["modes"]["batched_world_processes"]["world_hidden"] <= 1.0
+    wp = row["modes"]["batched_world_processes"]
+    assert wp["world_hidden"] == 1.0 - wp["world_ms"] / (2 * row["single_world_ms"])  # its documented meaning
     assert len(_format_trials("pybullet", result)) == 4
 
 
