@@ -195,6 +195,9 @@ def cmd_evaluate(args) -> int:
     if missing:
         raise ConfigError(f"no checkpoint at iteration {missing[0]}; available: {sorted(checkpoints)}")
     cfg = resolve_config(str(run / "config.toml"), [])
+    import torch
+
+    torch.set_num_threads(cfg.train.threads)  # as training does: parallel evaluations must not oversubscribe
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed)
     modes = tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
@@ -205,8 +208,9 @@ def cmd_evaluate(args) -> int:
         for it in chosen:
             if 0 in checkpoints and 0 not in results and not args.no_untrained:
                 results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg, modes=modes)
-            if it not in results:
-                results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg, modes=modes)
+            if it not in results:  # the references (oracle, supervised actor) once, at the last checkpoint chosen
+                results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg, modes=modes,
+                                                  references=args.references and it == chosen[-1])
     finally:
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
@@ -222,7 +226,7 @@ def _format_eval(out: dict) -> str:
     for it, res in sorted(out["checkpoints"].items()):
         lines.append(f"iteration {it}:")
         for key, row in res.items():
-            if isinstance(row, dict):
+            if isinstance(row, dict) and "mean" in row:
                 lines.append(f"  {key:<24} {row['mean']:.3f} ± {row['sem']:.3f}")
     return "\n".join(lines)
 
@@ -243,6 +247,14 @@ def cmd_stage2(args) -> int:
     result = analyse_checkpoint(str(checkpoints[it]), out, n_it=args.iterations, act=args.policy)
     print(json.dumps(result, indent=1, default=str) if args.json else
           f"stage-2 analysis of iteration {it} written to {out}")
+    return 0
+
+
+def cmd_diagnose(args) -> int:
+    from pursuit.experiments.controller_diagnostics import diagnose, format_report
+
+    out = diagnose(args.run, features=not args.no_features, iteration=args.checkpoint)
+    print(json.dumps(out, indent=1) if args.json else format_report(out))
     return 0
 
 
@@ -404,6 +416,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="figures", help="output folder")
     p.set_defaults(func=cmd_figure)
 
+    p = sub.add_parser("diagnose", help="controller diagnostics of a run: gain, entropy, pathway logits, slip read-out")
+    p.add_argument("run", help="run folder")
+    p.add_argument("--checkpoint", type=int, metavar="ITER", help="checkpoint for the feature measurements (default: last)")
+    p.add_argument("--no-features", action="store_true", help="only the logged windows (no world, seconds)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_diagnose)
+
     p = sub.add_parser("evaluate", help="tracking RMSE of a run's checkpoints (no learning)")
     p.add_argument("run", help="run folder")
     p.add_argument("--checkpoint", type=int, metavar="ITER", help="iteration (default: the last)")
@@ -414,6 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--modes", default="sampled,greedy", help="action selection: sampled, greedy or both")
     p.add_argument("--out-file", help="write the JSON here (default RUN/evaluation.json)")
     p.add_argument("--no-untrained", action="store_true", help="skip the untrained (iteration 0) reference")
+    p.add_argument("--no-references", dest="references", action="store_false",
+                   help="skip the oracle and supervised-actor references (evaluated at the last checkpoint chosen)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
     return parser

@@ -95,3 +95,44 @@ def test_update_skipped_when_not_allowed():
     new, _ = nac_update(cfg, st, f, psi, torch.tensor([-1.0, -1.0]), f, torch.tensor([False, True]))
     assert torch.equal(new.theta[0], st.theta[0]) and not torch.equal(new.theta[1], st.theta[1])
     assert int(new.n_updates[0]) == 0 and int(new.n_updates[1]) == 1
+
+
+def test_entropy_gradient_matches_finite_differences():
+    from pursuit.control.policy import entropy_gradient
+
+    gen = torch.Generator().manual_seed(3)
+    theta = init_actor(SMALL, 2, gen).double() + 0.3 * torch.randn(2, 2, 1, generator=gen, dtype=torch.float64)
+    theta += 0.3 * torch.randn(theta.shape, generator=gen, dtype=torch.float64)
+    phi_v = torch.randn(2, 6, generator=gen, dtype=torch.float64)
+    phi_p = torch.randn(2, 4, generator=gen, dtype=torch.float64)
+    grad = entropy_gradient(SMALL, theta, actor_forward(SMALL, theta, phi_v, phi_p))
+    eps = 1e-6
+    for idx in torch.randperm(theta.shape[-1], generator=gen)[:40]:
+        bump = torch.zeros_like(theta)
+        bump[..., idx] = eps
+        numeric = (entropy(actor_forward(SMALL, theta + bump, phi_v, phi_p).probs)
+                   - entropy(actor_forward(SMALL, theta - bump, phi_v, phi_p).probs)) / (2 * eps)
+        assert torch.allclose(grad[..., idx], numeric, atol=1e-7), idx
+
+
+def test_entropy_step_raises_entropy_and_respects_allowed():
+    from pursuit.control.nac import entropy_step
+    from pursuit.control.policy import entropy_gradient
+
+    cfg = NacConfig(actor=SMALL, entropy_bonus=0.5, actor_step=0.02)  # a small step: local ascent
+    st = init_nac(cfg, 2, torch.Generator().manual_seed(0))
+    st.theta += torch.randn(st.theta.shape, generator=torch.Generator().manual_seed(1))  # a sharp policy
+    phi_v, phi_p = torch.randn(2, 6), torch.randn(2, 4)
+    fwd = actor_forward(SMALL, st.theta, phi_v, phi_p)
+    new = entropy_step(cfg, st, entropy_gradient(SMALL, st.theta, fwd), torch.tensor([True, False]))
+    h_old, h_new = entropy(fwd.probs), entropy(actor_forward(SMALL, new.theta, phi_v, phi_p).probs)
+    assert (h_new[0] > h_old[0]).all()
+    assert torch.equal(new.theta[1], st.theta[1])
+
+
+def test_pathway_logits_add_up_to_the_policy():
+    cfg = ActorConfig()
+    theta = init_actor(cfg, 1, torch.Generator().manual_seed(1))
+    fwd = actor_forward(cfg, theta, torch.randn(1, 512), torch.randn(1, 16))
+    b_out = theta[..., -11:]
+    assert torch.allclose(torch.softmax(fwd.logits_visual + fwd.logits_proprio + b_out, -1), fwd.probs, atol=1e-6)

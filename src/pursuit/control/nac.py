@@ -16,7 +16,8 @@ the step that learns (1e-3 does not).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import torch
 from torch import Tensor
@@ -38,6 +39,11 @@ class NacConfig(Validated):
     actor_decay: float = param(0.01, low=0.0, doc="lambda: L2 decay, multiplied by alpha_p")
     norm_ema_rate: float = param(1e-3, low=0.0, high=1.0, low_open=True, doc="rate of the E|f|^2, E|psi|^2 averages")
     joint_axes: bool = param(True, doc="one advantage fit for the (pan, tilt) product policy")
+    actor_rule: Literal["natural", "vanilla"] = param(
+        "natural", doc="natural: theta follows the advantage weights w (Bhatnagar et al. Algorithm 3, the paper's "
+        "NAC); vanilla: theta follows delta x psi (the plain actor-critic gradient; w is not fitted)")
+    entropy_bonus: float = param(0.0, low=0.0, doc="beta: the actor also climbs beta x the policy entropy's gradient "
+                                 "(times alpha_p) at each state it acts in; 0 is the paper's NAC")
 
 
 @dataclass
@@ -113,8 +119,12 @@ def nac_update(
     fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
     if cfg.joint_axes:
         fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)
-    advantage = state.advantage + (alpha_n[:, None] * (delta[:, None] - fit))[..., None] * psi_prev
-    theta = (1 - cfg.actor_step * cfg.actor_decay) * state.theta + cfg.actor_step * advantage
+    if cfg.actor_rule == "natural":
+        advantage = state.advantage + (alpha_n[:, None] * (delta[:, None] - fit))[..., None] * psi_prev
+        ascent = advantage
+    else:  # vanilla: the stochastic policy gradient δ·ψ, with the TD error as the advantage estimate
+        advantage, ascent = state.advantage, delta[:, None, None] * psi_prev
+    theta = (1 - cfg.actor_step * cfg.actor_decay) * state.theta + cfg.actor_step * ascent
     keep = allowed.to(torch.bool)
     new = NacState(
         theta=torch.where(keep[:, None, None], theta, state.theta),
@@ -125,7 +135,20 @@ def nac_update(
         psi_sq_ema=torch.where(keep, psi_ema, state.psi_sq_ema),
         n_updates=n + keep.to(n.dtype),
     )
-    return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)), "advantage_norm": advantage.norm(dim=(-2, -1))}
+    residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
+    return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),
+                 "advantage_norm": advantage.norm(dim=(-2, -1)), "advantage_residual_sq": residual.square()}
+
+
+def entropy_step(cfg: NacConfig, state: NacState, entropy_grad: Tensor, allowed: Tensor) -> NacState:
+    """θ ← θ + α_p β ∇_θ H(π(·|s)) for the trials in ``allowed`` (B,): keeps the policy exploring while the
+    state-dependent part of the advantage is still being learnt (docs/controller.md).
+
+    Args:
+        entropy_grad: (B, 2, n_params) from :func:`pursuit.control.policy.entropy_gradient` at the current state.
+    """
+    scale = cfg.actor_step * cfg.entropy_bonus * allowed.to(state.theta.dtype)
+    return replace(state, theta=state.theta + scale[:, None, None] * entropy_grad)
 
 
 def n_actor_params(cfg: NacConfig) -> int:

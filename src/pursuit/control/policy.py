@@ -94,6 +94,8 @@ class ActorForward:
     g1: Tensor  # (B, 2, n_hidden_proprio)
     g2: Tensor  # (B, 2, n_hidden_proprio)
     probs: Tensor  # (B, 2, 11)
+    logits_visual: Tensor  # (B, 2, 11) W2ᵀh1, the visual pathway's share of z (diagnostics)
+    logits_proprio: Tensor  # (B, 2, 11) W5ᵀg2, the proprioceptive pathway's share of z
 
 
 def actor_forward(cfg: ActorConfig, theta: Tensor, phi_v: Tensor, phi_p: Tensor) -> ActorForward:
@@ -108,8 +110,9 @@ def actor_forward(cfg: ActorConfig, theta: Tensor, phi_v: Tensor, phi_p: Tensor)
     h1 = torch.tanh(_row_times(phi_v[:, None, :], w["W1"]) + w["b1"])
     g1 = torch.tanh(_row_times(phi_p[:, None, :], w["W3"]) + w["b3"])
     g2 = torch.tanh(_row_times(g1, w["W4"]) + w["b4"])
-    z = _row_times(h1, w["W2"]) + _row_times(g2, w["W5"]) + w["b_out"]
-    return ActorForward(phi_v, phi_p, h1, g1, g2, torch.softmax(z / cfg.temperature, dim=-1))
+    z_visual, z_proprio = _row_times(h1, w["W2"]), _row_times(g2, w["W5"])
+    z = z_visual + z_proprio + w["b_out"]
+    return ActorForward(phi_v, phi_p, h1, g1, g2, torch.softmax(z / cfg.temperature, dim=-1), z_visual, z_proprio)
 
 
 def _row_times(x: Tensor, w: Tensor) -> Tensor:
@@ -137,12 +140,24 @@ def log_prob_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, action
     Returns:
         psi: (B, 2, n_params), laid out like ``theta``.
     """
+    onehot = torch.nn.functional.one_hot(actions, N_ACTIONS).to(theta.dtype)
+    return backprop_logits(cfg, theta, fwd, (onehot - fwd.probs) / cfg.temperature)  # d log π_a / d z
+
+
+def entropy_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward) -> Tensor:
+    """∇_θ H(π_k(· | s)) of each axis (B, 2, n_params): ∂H/∂z_i = −π_i (log π_i + H) / τ, back-propagated."""
+    log_p = fwd.probs.clamp_min(1e-12).log()
+    h = -(fwd.probs * log_p).sum(-1, keepdim=True)
+    return backprop_logits(cfg, theta, fwd, -fwd.probs * (log_p + h) / cfg.temperature)
+
+
+def backprop_logits(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, dz: Tensor) -> Tensor:
+    """∇_θ of Σ_i dz_i·z_i for the logits z of Eq. 10, i.e. the chain rule from a logit gradient dz (B, 2, 11) to
+    the flat parameters (B, 2, n_params) (explicit back-propagation, batched per trial and axis)."""
     layout = ActorLayout.of(cfg)
     w = layout.views(theta)
     psi = torch.empty_like(theta)
     g = layout.views(psi)
-    onehot = torch.nn.functional.one_hot(actions, N_ACTIONS).to(theta.dtype)
-    dz = (onehot - fwd.probs) / cfg.temperature  # (B,2,11): d log π_a / d z
     g["b_out"].copy_(dz)
     g["W2"].copy_(fwd.h1[..., :, None] * dz[..., None, :])
     g["W5"].copy_(fwd.g2[..., :, None] * dz[..., None, :])

@@ -23,6 +23,7 @@ import torch
 from pursuit.config import Validated, param
 from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.learn.loop import LearnerConfig, LearnerState, learner_step, observation_tensors
+from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, record, with_actor
 from pursuit.rng import numpy_stream, torch_stream
 from pursuit.world.scene import World
 from pursuit.world.trajectory import babble_trajectory
@@ -71,9 +72,11 @@ def frozen_learner_config(cfg: LearnerConfig) -> LearnerConfig:
 
 
 def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: TestCase, condition: str,
-             greedy: bool, policy_seed: int, still_eye: bool = False, keep_frames: bool = False) -> dict:
+             greedy: bool, policy_seed: int, still_eye: bool = False, keep_frames: bool = False,
+             oracle: bool = False) -> dict:
     """Track one test trajectory; returns the RMSE and the traces (deg/sample, m), and with ``keep_frames`` the
-    fine fovea at every step as ``frames`` (T, 55, 55) uint8."""
+    fine fovea at every step as ``frames`` (T, 55, 55) uint8. ``oracle`` drives the eye with the oracle's action
+    (:func:`pursuit.learn.references.oracle_actions`) instead of the learner's."""
     rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
@@ -85,9 +88,12 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
         if condition == "vision":
             proprio[:, :4] = torch.from_numpy(rest)
             proprio[:, 4:N_ARM_READINGS] = 0.0
-        decision, learner = learner_step(cfg, learner, windows, proprio, reset, learn=False, act=not still_eye,
-                                         greedy=greedy, visual_off=condition == "proprio")
-        step = world.step(decision.actions[0])
+        if oracle:
+            step = world.step(oracle_actions(step))
+        else:
+            decision, learner = learner_step(cfg, learner, windows, proprio, reset, learn=False, act=not still_eye,
+                                             greedy=greedy, visual_off=condition == "proprio")
+            step = world.step(decision.actions[0])
         target.append(step.target_velocity_deg)
         eye.append(step.eye_velocity_deg)
         gaze.append(step.gaze_on_palm_m)
@@ -108,11 +114,14 @@ def still_eye_rmse(world: World, case: TestCase) -> float:
 
 
 def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ecfg: EvalConfig,
-                     modes: tuple[str, ...] = ("sampled", "greedy"), progress=None) -> dict:
-    """RMSE per condition and action-selection mode, mean and per trajectory."""
+                     modes: tuple[str, ...] = ("sampled", "greedy"), progress=None, references: bool = False) -> dict:
+    """RMSE per condition and action-selection mode, mean and per trajectory; with ``references`` also the oracle
+    and the supervised actor (V+P, both modes) on the same trajectories (:mod:`pursuit.learn.references`)."""
     frozen = frozen_learner_config(cfg)
     cases = test_cases(ecfg, world)
     out: dict = {}
+    if references:
+        out.update(reference_rmses(world, frozen, learner, ecfg, cases, modes, progress))
     for mode in modes:
         for condition in CONDITIONS:
             rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
@@ -124,6 +133,29 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     return out
 
 
+def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, ecfg: EvalConfig, cases: list,
+                    modes: tuple[str, ...], progress=None, scfg: SupervisedConfig | None = None) -> dict:
+    """The oracle's RMSE and the supervised actor's (fitted on trajectories of its own seed) on ``cases``."""
+    scfg = scfg or SupervisedConfig()
+    out = {"oracle": _summary([run_case(world, frozen, learner, c, "vision_proprio", False, 0, oracle=True)["rmse"]
+                               for c in cases])}
+    if progress:
+        progress("oracle", out["oracle"])
+    train_cases = test_cases(replace(ecfg, n_trajectories=scfg.n_trajectories, length_it=scfg.length_it,
+                                     test_seed=scfg.seed), world)
+    data = record(world, frozen, learner, train_cases, scfg.explore, scfg.seed)
+    theta, fit = fit_supervised_actor(frozen.controller.actor, data, scfg)
+    supervised = with_actor(learner, theta)
+    out["supervised_fit"] = fit
+    for mode in modes:
+        rmses = [run_case(world, frozen, supervised, c, "vision_proprio", mode == "greedy", ecfg.test_seed + i)["rmse"]
+                 for i, c in enumerate(cases)]
+        out[f"supervised/{mode}"] = _summary(rmses)
+        if progress:
+            progress(f"supervised/{mode}", out[f"supervised/{mode}"])
+    return out
+
+
 def _summary(values: list[float]) -> dict:
     arr = np.asarray(values)
     sem = float(arr.std(ddof=1) / math.sqrt(len(arr))) if len(arr) > 1 else float("nan")
@@ -131,7 +163,7 @@ def _summary(values: list[float]) -> dict:
 
 
 def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progress=None,
-                        modes: tuple[str, ...] = ("sampled", "greedy")) -> dict:
+                        modes: tuple[str, ...] = ("sampled", "greedy"), references: bool = False) -> dict:
     """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`)."""
     from pursuit.config import from_dict
     from pursuit.learn.run import load_learner_state
@@ -141,4 +173,5 @@ def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progre
     cfg = from_dict(RunConfig, data["config"])
     learner = load_learner_state(data["learner"])
     return {"iteration": int(data["iteration"]),
-            **evaluate_learner(world, cfg.learner, learner, ecfg, modes=modes, progress=progress)}
+            **evaluate_learner(world, cfg.learner, learner, ecfg, modes=modes, progress=progress,
+                               references=references)}

@@ -17,8 +17,8 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
-from pursuit.control.nac import NacConfig, NacState, init_nac, nac_update
-from pursuit.control.policy import actor_forward, entropy, log_prob_gradient, sample_actions
+from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
+from pursuit.control.policy import actor_forward, entropy, entropy_gradient, log_prob_gradient, sample_actions
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.pathway import (
@@ -33,11 +33,12 @@ from pursuit.encoder.pathway import (
     stack_trials,
 )
 from pursuit.rng import torch_stream
-from pursuit.world.eye import N_ACTIONS
+from pursuit.world.eye import ACTIONS_DEG, N_ACTIONS
 from pursuit.world.scene import WorldStep
 
 log = logging.getLogger(__name__)
 NO_OP = N_ACTIONS // 2  # index of the zero acceleration
+ACCELERATIONS = np.asarray(ACTIONS_DEG)  # (11,) deg/sample² of each action index
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -220,13 +221,20 @@ def learner_step(
         probs = fwd.probs.cpu()
         actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
         psi = log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)) if learn else st.psi_prev
+        if learn and cfg.controller.entropy_bonus > 0:
+            nac = entropy_step(cfg.controller, nac, entropy_gradient(cfg.controller.actor, nac.theta, fwd), enc.valid)
     else:
         actions = torch.full(fwd.probs.shape[:2], NO_OP, dtype=torch.int64)
         psi = st.psi_prev
     new = LearnerState(encoder, nac, visual_norm, proprio_norm, features, psi,
                        torch.full_like(st.has_prev, act), st.policy_gens)
+    controller_diag = {  # per trial (B,): how much each pathway moves the logits; how far φ_v sits from its mean
+        "logit_sd_visual": fwd.logits_visual.std(-1).mean(-1),
+        "logit_sd_proprio": fwd.logits_proprio.std(-1).mean(-1),
+        "phi_v_z_rms": phi_v.square().mean(-1).sqrt(),
+    }
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
-                        {**enc.diagnostics, **diag})
+                        {**enc.diagnostics, **diag, **controller_diag})
     return decision, new
 
 
@@ -266,6 +274,13 @@ def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: flo
         "td_error_sq": float(decision.td_error[trial] ** 2),
         "target_speed_sq": float(s.target_velocity_deg @ s.target_velocity_deg) / 2,
     }
+    # closed-loop gain: the expected acceleration against the ideal one (the slip just seen), as window moments
+    expected = (probs.double().cpu().numpy() * ACCELERATIONS).sum(-1)
+    for axis, name in enumerate(("pan", "tilt")):
+        ideal = float(err[axis])
+        row.update({f"_m_ideal_{name}": ideal, f"_m_expected_{name}": float(expected[axis]),
+                    f"_m_ideal_sq_{name}": ideal * ideal, f"_m_expected_sq_{name}": float(expected[axis] ** 2),
+                    f"_m_cross_{name}": ideal * float(expected[axis])})
     for k, v in decision.diagnostics.items():  # (B, ...) per trial
         if k != "td_error" and v.numel() > 0:
             row[k] = float(v[trial].float().mean())
@@ -281,7 +296,24 @@ def window_row(means: dict[str, float], iteration: int, session_type: int, secon
     if "target_speed_sq" in means:
         row["rmse_still_eye"] = math.sqrt(means.pop("target_speed_sq"))
         row.pop("target_speed_sq", None)
+    for name in ("pan", "tilt"):
+        if f"_m_cross_{name}" in means:
+            row.update(closed_loop_gain({k: row.pop(f"_m_{k}_{name}") for k in GAIN_MOMENTS}, name))
     return row
+
+
+GAIN_MOMENTS = ("ideal", "expected", "ideal_sq", "expected_sq", "cross")
+
+
+def closed_loop_gain(m: dict[str, float], axis: str) -> dict[str, float]:
+    """Slope and correlation of the policy's expected acceleration on the ideal one (the slip just seen) over a
+    window, from its moments: 1 is pursuit, 0 an eye that ignores the slip (issue 11's headline diagnostic)."""
+    var_ideal = m["ideal_sq"] - m["ideal"] ** 2
+    var_expected = m["expected_sq"] - m["expected"] ** 2
+    cov = m["cross"] - m["ideal"] * m["expected"]
+    gain = cov / var_ideal if var_ideal > 1e-12 else float("nan")
+    corr = cov / math.sqrt(var_ideal * var_expected) if var_ideal * var_expected > 1e-24 else float("nan")
+    return {f"gain_{axis}": gain, f"gain_corr_{axis}": corr}
 
 
 def window_diagnostics(cfg: LearnerConfig, st: LearnerState) -> tuple[list[dict[str, float]], LearnerState]:

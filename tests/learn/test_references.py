@@ -1,0 +1,57 @@
+"""The reachability references (oracle, supervised actor) and the closed-loop gain diagnostic."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+from pursuit.control.policy import ActorConfig, actor_forward, init_actor
+from pursuit.learn.loop import GAIN_MOMENTS, closed_loop_gain
+from pursuit.learn.references import (
+    ACCELERATIONS,
+    Recording,
+    SupervisedConfig,
+    _batch_probs,
+    fit_supervised_actor,
+    oracle_actions,
+)
+
+
+def test_oracle_takes_the_acceleration_nearest_the_slip():
+    step = SimpleNamespace(target_velocity_deg=np.array([0.55, -2.0]), eye_velocity_deg=np.array([0.2, 0.0]))
+    pan, tilt = oracle_actions(step)
+    assert ACCELERATIONS[pan] == 0.4 and ACCELERATIONS[tilt] == -1.6  # slips 0.35 and -2.0
+
+
+def test_batch_forward_equals_the_actor():
+    cfg = ActorConfig()
+    theta = 5 * init_actor(cfg, 1, torch.Generator().manual_seed(0))
+    phi_v, phi_p = torch.randn(7, 512), torch.randn(7, 16)
+    ref = actor_forward(cfg, theta.expand(7, -1, -1), phi_v, phi_p).probs
+    assert torch.allclose(_batch_probs(cfg, theta, Recording(phi_v, phi_p, None, None)), ref, atol=1e-6)
+
+
+def test_supervised_actor_learns_a_linear_read_out_of_the_slip():
+    """Features that hold the slip linearly (plus noise dimensions): the fitted actor's gain approaches 1."""
+    gen = torch.Generator().manual_seed(0)
+    n, cfg = 3000, ActorConfig(n_visual=20, n_proprio=4, n_hidden_visual=16, n_hidden_proprio=4)
+    ideal = (torch.randn(n, 2, generator=gen) * 0.7).clamp(-2, 2)
+    mix = torch.randn(2, 20, generator=gen)
+    phi_v = ideal @ mix + 0.1 * torch.randn(n, 20, generator=gen)
+    oracle = (ideal[..., None] - torch.from_numpy(ACCELERATIONS).float()).abs().argmin(-1)
+    data = Recording(phi_v, torch.randn(n, 4, generator=gen), oracle, ideal)
+    _, fit = fit_supervised_actor(cfg, data, SupervisedConfig(epochs=300, lr=1e-2))
+    assert fit["accuracy"] > 0.6 and fit["gain_pan"] > 0.8 and fit["gain_tilt"] > 0.8
+
+
+def test_closed_loop_gain_recovers_slope_and_correlation():
+    rng = np.random.default_rng(0)
+    ideal = rng.normal(0, 0.7, 5000)
+    for slope, noise in ((0.25, 0.0), (0.9, 0.3)):
+        expected = slope * ideal - 0.1 + noise * rng.normal(size=ideal.size)
+        moments = dict(zip(GAIN_MOMENTS, (ideal.mean(), expected.mean(), (ideal**2).mean(), (expected**2).mean(),
+                                          (ideal * expected).mean()), strict=True))
+        out = closed_loop_gain(moments, "pan")
+        assert math.isclose(out["gain_pan"], slope, abs_tol=0.02)
+        assert math.isclose(out["gain_corr_pan"], np.corrcoef(ideal, expected)[0, 1], abs_tol=1e-6)
