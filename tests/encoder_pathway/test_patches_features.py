@@ -64,3 +64,38 @@ def test_proprio_norm_guards():
     assert u.shape == (4, 12) and phi.abs().max() <= 3.0
     assert torch.allclose(st.mean, torch.full((16,), 2.0), atol=0.25)
     assert torch.allclose(st.var.sqrt(), torch.full((16,), 0.5), atol=0.2)
+
+
+def test_whitening_decorrelates_and_trials_stay_independent():
+    """Correlated features with one dominant common mode come out decorrelated with unit variance; per trial, the
+    statistics of trials normalised together equal those of each trial alone (bit for bit)."""
+    cfg = feat.NormConfig(whiten_every=250, warmup=10, whiten_floor=1e-9, rate_floor=1e-4)
+    g = _gen(5)
+    mix = torch.randn(2, 6, 6, generator=g)
+    mix[:, 0] *= 10  # a common mode holding most of the variance, as in phi_v
+    together = feat.init_norm(6, n_trials=2)
+    alone = [feat.init_norm(6, n_trials=1) for _ in range(2)]
+    for _ in range(3000):
+        x = torch.einsum("bi,bij->bj", torch.randn(2, 6, generator=g), mix) + 3.0
+        together = feat.update_norm(cfg, together, x)
+        alone = [feat.update_norm(cfg, st, x[i:i + 1]) for i, st in enumerate(alone)]
+    for i in range(2):
+        assert torch.equal(together.whitener[i:i + 1], alone[i].whitener) and torch.equal(together.cov[i:i + 1], alone[i].cov)
+    x = torch.randn(20000, 6, generator=g) @ mix[0] + 3.0  # fresh samples of trial 0's distribution
+    st0 = feat.NormState(together.mean[:1].expand(20000, -1), together.var[:1].expand(20000, -1),
+                         together.count[:1].expand(20000), None, together.whitener[:1].expand(20000, -1, -1))
+    z = feat.normalise(cfg, st0, x)
+    cov = torch.cov(z.T)
+    assert torch.allclose(torch.diagonal(cov), torch.ones(6), atol=0.15)
+    assert (cov - torch.diag(torch.diagonal(cov))).abs().max() < 0.1
+
+
+def test_whitening_off_is_the_z_score():
+    cfg, cfg_w = feat.NormConfig(warmup=0), feat.NormConfig(warmup=0, whiten_every=10**9)
+    st = feat.init_norm(5, n_trials=1)
+    g = _gen(6)
+    for _ in range(50):
+        st = feat.update_norm(cfg, st, torch.randn(1, 5, generator=g))
+    x = torch.randn(1, 5, generator=g)
+    assert st.cov is None and st.whitener is None
+    assert torch.equal(feat.normalise(cfg, st, x), feat.normalise(cfg_w, st, x))  # no whitener yet: z-score

@@ -42,8 +42,12 @@ class NacConfig(Validated):
     actor_rule: Literal["natural", "vanilla"] = param(
         "natural", doc="natural: theta follows the advantage weights w (Bhatnagar et al. Algorithm 3, the paper's "
         "NAC); vanilla: theta follows delta x psi (the plain actor-critic gradient; w is not fitted)")
+    td_normalise: bool = param(False, doc="the actor's step uses delta / sqrt(E[delta^2]) (running, rate norm_ema_rate): "
+                               "the same step size whatever the reward's scale (e.g. hand against plane sessions)")
     entropy_bonus: float = param(0.0, low=0.0, doc="beta: the actor also climbs beta x the policy entropy's gradient "
                                  "(times alpha_p) at each state it acts in; 0 is the paper's NAC")
+    entropy_half_life: float = param(0.0, low=0.0, doc="the bonus halves every this many actor updates (0: constant), "
+                                     "so the policy explores early and sharpens late")
 
 
 @dataclass
@@ -57,6 +61,7 @@ class NacState:
     feature_sq_ema: Tensor  # (B,) E‖f‖²
     psi_sq_ema: Tensor  # (B,) E‖ψ‖²
     n_updates: Tensor  # (B,) int64
+    td_sq_ema: Tensor | None = None  # (B,) E[δ²] for ``td_normalise`` (None in checkpoints from before it)
 
 
 def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") -> NacState:
@@ -72,6 +77,7 @@ def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") 
         feature_sq_ema=zeros.clone(),
         psi_sq_ema=zeros.clone(),
         n_updates=torch.zeros(n_trials, dtype=torch.int64, device=device),
+        td_sq_ema=zeros.clone(),
     )
 
 
@@ -119,11 +125,14 @@ def nac_update(
     fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
     if cfg.joint_axes:
         fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)
+    td_sq = state.td_sq_ema if state.td_sq_ema is not None else torch.zeros_like(delta)
+    td_sq = _ema(cfg, td_sq, delta.square(), n)
+    actor_delta = delta / td_sq.sqrt().clamp_min(1e-6) if cfg.td_normalise else delta
     if cfg.actor_rule == "natural":
-        advantage = state.advantage + (alpha_n[:, None] * (delta[:, None] - fit))[..., None] * psi_prev
+        advantage = state.advantage + (alpha_n[:, None] * (actor_delta[:, None] - fit))[..., None] * psi_prev
         ascent = advantage
     else:  # vanilla: the stochastic policy gradient δ·ψ, with the TD error as the advantage estimate
-        advantage, ascent = state.advantage, delta[:, None, None] * psi_prev
+        advantage, ascent = state.advantage, actor_delta[:, None, None] * psi_prev
     theta = (1 - cfg.actor_step * cfg.actor_decay) * state.theta + cfg.actor_step * ascent
     keep = allowed.to(torch.bool)
     new = NacState(
@@ -134,6 +143,7 @@ def nac_update(
         feature_sq_ema=torch.where(keep, f_ema, state.feature_sq_ema),
         psi_sq_ema=torch.where(keep, psi_ema, state.psi_sq_ema),
         n_updates=n + keep.to(n.dtype),
+        td_sq_ema=torch.where(keep, td_sq, state.td_sq_ema if state.td_sq_ema is not None else td_sq),
     )
     residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),
@@ -147,7 +157,10 @@ def entropy_step(cfg: NacConfig, state: NacState, entropy_grad: Tensor, allowed:
     Args:
         entropy_grad: (B, 2, n_params) from :func:`pursuit.control.policy.entropy_gradient` at the current state.
     """
-    scale = cfg.actor_step * cfg.entropy_bonus * allowed.to(state.theta.dtype)
+    bonus = torch.full_like(state.average_reward, cfg.entropy_bonus)
+    if cfg.entropy_half_life > 0:
+        bonus = bonus * torch.exp2(-state.n_updates.to(bonus.dtype) / cfg.entropy_half_life)
+    scale = cfg.actor_step * bonus * allowed.to(state.theta.dtype)
     return replace(state, theta=state.theta + scale[:, None, None] * entropy_grad)
 
 

@@ -58,16 +58,25 @@ class NormConfig(Validated):
     clip: float = param(5.0, low=0.0, low_open=True, doc="clip the z-scores to +-clip")
     eps: float = param(1e-8, low=0.0, low_open=True, doc="variance floor")
     learn: bool = param(True, doc="keep updating (False: frozen statistics, e.g. from a pre-simulation)")
+    whiten_every: int = param(0, low=0, doc="0: per-feature z-score; n > 0: also decorrelate (ZCA of the running "
+                              "correlation matrix, recomputed every n samples; per-trial statistics only)")
+    whiten_floor: float = param(1e-3, low=0.0, low_open=True, doc="eigenvalue floor of the whitening, relative to "
+                                "the largest eigenvalue (directions below it are not blown up)")
 
 
 @dataclass
 class NormState:
     """Running statistics, shared by a batch: mean (D,), var (D,), count () int64 (samples seen, envs counted one
-    by one); or one set per trial (:func:`init_norm` with ``n_trials``): mean (B, D), var (B, D), count (B,)."""
+    by one); or one set per trial (:func:`init_norm` with ``n_trials``): mean (B, D), var (B, D), count (B,).
+
+    With whitening (``NormConfig.whiten_every`` > 0, per trial only) also the running covariance cov (B, D, D) and
+    the whitening matrix whitener (B, D, D) last computed from it; both are None otherwise."""
 
     mean: Tensor
     var: Tensor
     count: Tensor
+    cov: Tensor | None = None
+    whitener: Tensor | None = None
 
 
 def init_norm(dim: int, device: str | torch.device = "cpu", n_trials: int | None = None) -> NormState:
@@ -93,7 +102,10 @@ def update_norm(cfg: NormConfig, st: NormState, x: Tensor) -> NormState:
         diff = x - st.mean
         var = (1 - rate) * st.var + rate * (0.0 + (1 - rate) * diff.square())
         var = torch.where((st.count == 0)[:, None], torch.zeros_like(var), var)
-        return NormState(mean=st.mean + rate * diff, var=var, count=n)
+        new = NormState(mean=st.mean + rate * diff, var=var, count=n)
+        return _update_whitening(cfg, st, new, rate, diff) if cfg.whiten_every > 0 else new
+    if cfg.whiten_every > 0:
+        raise ValueError("whitening needs per-trial statistics (init_norm(..., n_trials=B))")
     b = x.shape[0]
     n = st.count + b
     rate = torch.clamp(b / n.to(x.dtype), min=min(1.0, b * cfg.rate_floor))
@@ -106,9 +118,45 @@ def update_norm(cfg: NormConfig, st: NormState, x: Tensor) -> NormState:
     return NormState(mean=mean, var=var, count=n)
 
 
+def _update_whitening(cfg: NormConfig, old: NormState, new: NormState, rate: Tensor, diff: Tensor) -> NormState:
+    """Fold one sample per trial into the running covariance (the same rate as the variance), and every
+    ``whiten_every`` samples recompute the ZCA whitener W = U (Λ + floor·max Λ)^(-1/2) Uᵀ diag(σ)^(-1) of the
+    correlation matrix R = U Λ Uᵀ (float64 eigen-decomposition per trial)."""
+    b, d = diff.shape
+    cov = old.cov if old.cov is not None else torch.zeros(b, d, d, dtype=diff.dtype, device=diff.device)
+    outer = diff[:, :, None] * diff[:, None, :]  # elementwise, so a trial's arithmetic does not depend on the batch
+    cov = (1 - rate[..., None]) * cov + (rate * (1 - rate))[..., None] * outer
+    cov = torch.where((old.count == 0)[:, None, None], torch.zeros_like(cov), cov)
+    whitener = old.whitener
+    due = (new.count % cfg.whiten_every == 0) & (new.count > 0)
+    if bool(due.any()):
+        fresh = zca_whitener(cov, cfg.whiten_floor, cfg.eps)
+        whitener = fresh if whitener is None else torch.where(due[:, None, None], fresh, whitener)
+    return replace(new, cov=cov, whitener=whitener)
+
+
+def zca_whitener(cov: Tensor, floor: float, eps: float) -> Tensor:
+    """(B, D, D) ZCA whitening matrices of the correlation matrices of ``cov`` (B, D, D), acting on x - mean.
+
+    ZCA (not PCA) whitening: W is a smooth function of the covariance, so a recomputed W changes the actor's inputs
+    gradually instead of rotating or flipping them."""
+    out = torch.empty_like(cov)
+    for b in range(cov.shape[0]):  # one trial at a time (once per whiten_every samples): a trial's W never depends
+        c = cov[b].double()        # on the trials batched beside it
+        sd = (torch.diagonal(c) + eps).sqrt()
+        ev, u = torch.linalg.eigh(c / (sd[:, None] * sd[None, :]))
+        scale = (ev.clamp_min(0) + floor * ev.max()).rsqrt()
+        out[b] = ((u * scale) @ u.T / sd[None, :]).to(cov.dtype)
+    return out
+
+
 def normalise(cfg: NormConfig, st: NormState, x: Tensor) -> Tensor:
-    """Guarded z-score of x (B, D): (x - mean)/sqrt(var + eps), clipped to +-clip, 0 during the warm-up."""
-    z = ((x - st.mean) / (st.var + cfg.eps).sqrt()).clamp(-cfg.clip, cfg.clip)
+    """Guarded z-score of x (B, D): (x - mean)/sqrt(var + eps), clipped to +-clip, 0 during the warm-up; with
+    whitening, once a whitener exists, W·(x - mean) clipped instead (decorrelated, unit variance)."""
+    if cfg.whiten_every > 0 and st.whitener is not None:
+        z = (st.whitener * (x - st.mean)[:, None, :]).sum(-1).clamp(-cfg.clip, cfg.clip)
+    else:
+        z = ((x - st.mean) / (st.var + cfg.eps).sqrt()).clamp(-cfg.clip, cfg.clip)
     count = st.count[:, None] if st.count.dim() == 1 else st.count
     return torch.where(count >= cfg.warmup, z, torch.zeros_like(z))
 

@@ -18,6 +18,7 @@ from pursuit.config import ConfigError, Validated, apply_overrides, param, to_di
 from pursuit.experiments.tuning import GratingConfig
 from pursuit.learn.evaluate import EvalConfig
 from pursuit.settings import RunConfig
+from pursuit.world.scene import ON_HAND_RADIUS_M
 
 ARCHITECTURES = ("predictive", "no_prediction", "sparse_coding")
 
@@ -40,7 +41,7 @@ class AppearanceConfig(Validated):
     amplitude_deg: tuple[float, float, float] = param((30.0, 15.0, 15.0), low=0.0, doc="wrist prosup, pitch, yaw")
     frequency_hz: float = param(0.5, low=0.0, low_open=True, doc="wrist sinusoid frequency")
     n_trajectories: int = param(5, low=1, doc="the first n trajectories of the final test set")
-    on_hand_radius_m: float = param(0.04, low=0.0, low_open=True, doc="gaze counts as on the hand within this "
+    on_hand_radius_m: float = param(ON_HAND_RADIUS_M, low=0.0, low_open=True, doc="gaze counts as on the hand within this "
                                     "distance of the palm centre, in the palm plane")
 
 

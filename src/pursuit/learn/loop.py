@@ -34,7 +34,7 @@ from pursuit.encoder.pathway import (
 )
 from pursuit.rng import torch_stream
 from pursuit.world.eye import ACTIONS_DEG, N_ACTIONS
-from pursuit.world.scene import WorldStep
+from pursuit.world.scene import ON_HAND_RADIUS_M, WorldStep
 
 log = logging.getLogger(__name__)
 NO_OP = N_ACTIONS // 2  # index of the zero acceleration
@@ -140,7 +140,8 @@ def init_learner(cfg: LearnerConfig, seed: int | list[int]) -> LearnerState:
 def _cat_rows(items: list) -> object:
     """Concatenate dataclasses of per-trial tensors (leading trial axis) field by field."""
     first = items[0]
-    return type(first)(**{f: torch.cat([getattr(it, f) for it in items]) for f in first.__dataclass_fields__})
+    return type(first)(**{f: None if getattr(first, f) is None else torch.cat([getattr(it, f) for it in items])
+                          for f in first.__dataclass_fields__})
 
 
 def stack_learners(states: list[LearnerState]) -> LearnerState:
@@ -160,7 +161,8 @@ def stack_learners(states: list[LearnerState]) -> LearnerState:
 def select_learner(st: LearnerState, index: int) -> LearnerState:
     """Trial ``index`` of a learner of B trials, as a single-trial state (tensors copied, generator shared)."""
     def row(obj):
-        return type(obj)(**{f: getattr(obj, f)[index:index + 1].clone() for f in obj.__dataclass_fields__})
+        return type(obj)(**{f: None if getattr(obj, f) is None else getattr(obj, f)[index:index + 1].clone()
+                            for f in obj.__dataclass_fields__})
 
     return LearnerState(
         encoder=select_trial(st.encoder, index), nac=row(st.nac), visual_norm=row(st.visual_norm),
@@ -274,10 +276,13 @@ def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: flo
         "td_error_sq": float(decision.td_error[trial] ** 2),
         "target_speed_sq": float(s.target_velocity_deg @ s.target_velocity_deg) / 2,
     }
-    # closed-loop gain: the expected acceleration against the ideal one (the slip just seen), as window moments
+    # closed-loop gain: the expected acceleration against the ideal one (the slip of what the gaze falls on, just
+    # seen), as window moments
     expected = (probs.double().cpu().numpy() * ACCELERATIONS).sum(-1)
+    seen = s.foveated_slip_deg()
+    row["gaze_on_hand"] = float(np.linalg.norm(s.gaze_on_palm_m) <= ON_HAND_RADIUS_M)
     for axis, name in enumerate(("pan", "tilt")):
-        ideal = float(err[axis])
+        ideal = float(seen[axis])
         row.update({f"_m_ideal_{name}": ideal, f"_m_expected_{name}": float(expected[axis]),
                     f"_m_ideal_sq_{name}": ideal * ideal, f"_m_expected_sq_{name}": float(expected[axis] ** 2),
                     f"_m_cross_{name}": ideal * float(expected[axis])})

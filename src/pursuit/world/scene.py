@@ -66,6 +66,9 @@ class WorldConfig(Validated):
     arm_rest: ArmRestConfig = field(default_factory=ArmRestConfig)
 
 
+ON_HAND_RADIUS_M = 0.04  # the gaze counts as on the hand within this distance of the palm centre
+
+
 @dataclass
 class WorldStep:
     """What one iteration produces. Images and proprioception are the learner's input; the rest is ground truth.
@@ -90,6 +93,13 @@ class WorldStep:
     target_velocity_deg: np.ndarray
     eye_velocity_deg: np.ndarray
     gaze_on_palm_m: np.ndarray
+
+    def foveated_slip_deg(self, on_hand_radius_m: float = ON_HAND_RADIUS_M) -> np.ndarray:
+        """(2,) slip of what the gaze falls on, deg/sample: the target's (v_target − v_eye) in type-1 sessions and
+        while the gaze is within ``on_hand_radius_m`` of the palm centre, else the still plane's (−v_eye)."""
+        if self.session_type == 2 and float(np.linalg.norm(self.gaze_on_palm_m)) > on_hand_radius_m:
+            return -np.asarray(self.eye_velocity_deg, float)
+        return np.asarray(self.target_velocity_deg, float) - np.asarray(self.eye_velocity_deg, float)
 
 
 STREAMS = ("world.babble", "world.plane_path", "world.texture", "world.plane")
