@@ -202,15 +202,22 @@ def cmd_evaluate(args) -> int:
     modes = tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
         raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
+    from pursuit.learn.evaluate import CONDITIONS
+
+    conditions = tuple(args.conditions.split(","))
+    if not set(conditions) <= set(CONDITIONS):
+        raise ConfigError(f"--conditions takes {', '.join(CONDITIONS)}, got {args.conditions!r}")
     world = World(cfg.world, seed=cfg.seed)
     results = {}
     try:
         for it in chosen:
             if 0 in checkpoints and 0 not in results and not args.no_untrained:
-                results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg, modes=modes)
+                results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg, modes=modes, progress=_eval_progress(0),
+                                                 conditions=conditions)
             if it not in results:  # the references (oracle, supervised actor) once, at the last checkpoint chosen
                 results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg, modes=modes,
-                                                  references=args.references and it == chosen[-1])
+                                                  references=args.references and it == chosen[-1],
+                                                  progress=_eval_progress(it), conditions=conditions)
     finally:
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
@@ -218,6 +225,14 @@ def cmd_evaluate(args) -> int:
     Path(args.out_file or run / "evaluation.json").write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=2) if args.json else _format_eval(out))
     return 0
+
+
+def _eval_progress(iteration: int):
+    """A progress callback for evaluate: one line per finished condition on stderr, as it finishes."""
+    def report(name: str, summary: dict) -> None:
+        print(f"checkpoint {iteration}: {name} RMSE {summary['mean']:.3f} ± {summary['sem']:.3f}", file=sys.stderr,
+              flush=True)
+    return report
 
 
 def _format_eval(out: dict) -> str:
@@ -431,6 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--length", type=int, default=1000, help="iterations per test trajectory")
     p.add_argument("--test-seed", type=int, default=2018)
     p.add_argument("--modes", default="sampled,greedy", help="action selection: sampled, greedy or both")
+    p.add_argument("--conditions", default="vision_proprio,vision,proprio", help="test conditions to run")
     p.add_argument("--out-file", help="write the JSON here (default RUN/evaluation.json)")
     p.add_argument("--no-untrained", action="store_true", help="skip the untrained (iteration 0) reference")
     p.add_argument("--no-references", dest="references", action="store_false",

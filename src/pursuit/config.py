@@ -259,16 +259,18 @@ def save_toml(cfg: Any, path: str | Path) -> None:
     Path(path).write_text(tomli_w.dumps(to_dict(cfg)))
 
 
-def describe(cls: type, prefix: str = "") -> list[str]:
-    """One line per setting: dotted key, default, allowed range and doc (for ``pursuit config``)."""
+def describe(cls: type, prefix: str = "", instance: Any = None) -> list[str]:
+    """One line per setting: dotted key, default, allowed range and doc (for ``pursuit config``). Defaults are read
+    off a default instance, so a nested config whose parent sets other defaults shows the parent's."""
     lines = []
     hints = get_type_hints(cls)
+    instance = cls() if instance is None else instance
     for f in fields(cls):
         tp = hints[f.name]
+        default = getattr(instance, f.name)
         if is_dataclass(tp):
-            lines += describe(tp, prefix + f.name + ".")
+            lines += describe(tp, prefix + f.name + ".", default)
             continue
-        default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
         meta = dict(f.metadata)
         rng = f" {_range_text(meta)}" if meta.get("low") is not None or meta.get("high") is not None else ""
         lines.append(f"{prefix}{f.name} = {default!r} ({_type_name(tp)}{rng}) {meta.get('doc', '')}".rstrip())

@@ -1,5 +1,6 @@
 """Actor gradients and the natural actor-critic on a problem with a known optimum."""
 
+import pytest
 import torch
 
 from pursuit.control.nac import NacConfig, critic_value, init_nac, nac_update
@@ -55,9 +56,13 @@ def test_sampling_follows_probabilities():
     assert 0.45 < frac < 0.55 and ((a[:, 1] == 0) | (a[:, 1] == 10)).all()
 
 
-def test_nac_learns_bandit_optimum():
-    """Irrelevant random features; reward -(|a_pan - 8|^2 + |a_tilt - 2|^2)/25. Optimum: pan 8, tilt 2."""
-    cfg = NacConfig(actor=ActorConfig(n_visual=3, n_proprio=2, n_hidden_visual=8, n_hidden_proprio=4), actor_step=0.03)
+@pytest.mark.parametrize(("rule", "step"), [("natural", 0.03), ("vanilla", 0.3)])
+def test_nac_learns_bandit_optimum(rule, step):
+    """Irrelevant random features; reward -(|a_pan - 8|^2 + |a_tilt - 2|^2)/25. Optimum: pan 8, tilt 2. The natural
+    rule finds it exactly; the vanilla gradient, whose step does not grow as adjacent actions' rewards get close,
+    gets within one action of it in the same 3,000 steps."""
+    actor = ActorConfig(n_visual=3, n_proprio=2, n_hidden_visual=8, n_hidden_proprio=4)
+    cfg = NacConfig(actor=actor, actor_rule=rule, actor_step=step)
     gen = torch.Generator().manual_seed(0)
     st = init_nac(cfg, 2, gen)  # two independent trials learn side by side
     best = torch.tensor([8, 2])
@@ -81,9 +86,13 @@ def test_nac_learns_bandit_optimum():
         a = sample_actions(fwd.probs, gen)
         psi = log_prob_gradient(cfg.actor, st.theta, fwd, a)
         f_prev = f
-    assert torch.equal(fwd.probs.argmax(-1), best.expand(2, 2))
     early, late = torch.stack(rewards[:200]).mean(), torch.stack(rewards[-200:]).mean()
-    assert early < -1.0 and late > -0.2, (early, late)
+    if rule == "natural":
+        assert torch.equal(fwd.probs.argmax(-1), best.expand(2, 2))
+        assert early < -1.0 and late > -0.2, (early, late)
+    else:
+        assert (fwd.probs.argmax(-1) - best).abs().max() <= 1
+        assert late > -0.05 and late > early / 4, (early, late)  # a quarter of the early loss or less
     assert torch.isfinite(critic_value(st, f)).all()
 
 

@@ -33,9 +33,11 @@ def _tensors(d, prefix=""):
             yield f"{prefix}{k}", v
 
 
-@pytest.mark.parametrize("architecture", ["predictive"])
-def test_resume_equals_uninterrupted(tmp_path, architecture):
-    cfg = short_config(f"learner.encoder.architecture=\"{architecture}\"")
+@pytest.mark.parametrize("extra", [(), ("learner.visual_norm.whiten_every=25",)], ids=["default", "whiten_often"])
+def test_resume_equals_uninterrupted(tmp_path, extra):
+    """Killed between checkpoints and resumed: the same metrics and final state, bit for bit (also with the whitener
+    recomputed several times on either side of the kill)."""
+    cfg = short_config(*extra)
     train(tmp_path / "a", cfg, progress=False)
     train(tmp_path / "b", cfg, progress=False, stop_at=97)  # killed between checkpoints (last one at 80)
     assert not (tmp_path / "b" / "checkpoints" / "eval_0000120.pt").exists()

@@ -31,22 +31,24 @@ class NacConfig(Validated):
     """Step sizes of the natural actor-critic (TUNING.md §8 recommended start)."""
 
     actor: ActorConfig = field(default_factory=ActorConfig)
-    actor_step: float = param(0.1, low=0.0, doc="alpha_p; TUNING.md §1: 0.1 learns, 1e-3 does not")
+    actor_step: float = param(0.03, low=0.0, doc="alpha_p (docs/controller.md: 0.03 for the vanilla rule; the natural "
+                              "rule learnt with 0.1 in TUNING's prototype)")
     critic_step: float = param(0.05, low=0.0, doc="alpha_v0, divided by max(E|f|^2, |f|^2)")
     advantage_step: float = param(0.01, low=0.0, doc="alpha_n0, divided by max(E|psi|^2, |psi|^2)")
     average_reward_step: float = param(0.01, low=0.0, high=1.0, doc="eta_J")
     discount: float = param(0.3, low=0.0, high=1.0, doc="xi: weight of V(s') in the TD error (AEC code)")
-    actor_decay: float = param(0.01, low=0.0, doc="lambda: L2 decay, multiplied by alpha_p")
+    actor_decay: float = param(0.0, low=0.0, doc="lambda: L2 decay, multiplied by alpha_p (the AEC NAC's 0.01 erased "
+                               "the proprioceptive pathway; 0 keeps it)")
     norm_ema_rate: float = param(1e-3, low=0.0, high=1.0, low_open=True, doc="rate of the E|f|^2, E|psi|^2 averages")
     joint_axes: bool = param(True, doc="one advantage fit for the (pan, tilt) product policy")
     actor_rule: Literal["natural", "vanilla"] = param(
-        "natural", doc="natural: theta follows the advantage weights w (Bhatnagar et al. Algorithm 3, the paper's "
+        "vanilla", doc="natural: theta follows the advantage weights w (Bhatnagar et al. Algorithm 3, the paper's "
         "NAC); vanilla: theta follows delta x psi (the plain actor-critic gradient; w is not fitted)")
     td_normalise: bool = param(False, doc="the actor's step uses delta / sqrt(E[delta^2]) (running, rate norm_ema_rate): "
                                "the same step size whatever the reward's scale (e.g. hand against plane sessions)")
-    entropy_bonus: float = param(0.0, low=0.0, doc="beta: the actor also climbs beta x the policy entropy's gradient "
+    entropy_bonus: float = param(0.05, low=0.0, doc="beta: the actor also climbs beta x the policy entropy's gradient "
                                  "(times alpha_p) at each state it acts in; 0 is the paper's NAC")
-    entropy_half_life: float = param(0.0, low=0.0, doc="the bonus halves every this many actor updates (0: constant), "
+    entropy_half_life: float = param(25_000.0, low=0.0, doc="the bonus halves every this many actor updates (0: constant), "
                                      "so the policy explores early and sharpens late")
 
 

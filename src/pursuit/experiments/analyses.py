@@ -17,7 +17,15 @@ import numpy as np
 from pursuit.config import from_dict
 from pursuit.experiments.study import StudyConfig
 from pursuit.learn.checkpoint import load_checkpoint
-from pursuit.learn.evaluate import CONDITIONS, TestCase, frozen_learner_config, run_case, still_eye_rmse, test_cases
+from pursuit.learn.evaluate import (
+    CONDITIONS,
+    TestCase,
+    frozen_learner_config,
+    reference_rmses,
+    run_case,
+    still_eye_rmse,
+    test_cases,
+)
 from pursuit.learn.run import list_eval_checkpoints, load_learner_state
 from pursuit.rng import numpy_stream
 from pursuit.settings import RunConfig
@@ -49,10 +57,11 @@ def _write_json(path: Path, payload: dict) -> None:
 
 # ------------------------------------------------------------------------------------ tracking RMSE
 def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, keep_traces: bool,
-                      greedy_too: bool = False) -> dict:
+                      greedy_too: bool = False, references: bool = False) -> dict:
     """RMSE per condition and trajectory of one checkpoint (sampled actions, as in training); with
     ``keep_traces`` also the gaze-on-palm points (Fig. 10) in ``RUN/analysis/gaze_<it>.npz`` and the fine fovea
-    along the first trajectory (the tracking video) in ``frames_<it>.npz``."""
+    along the first trajectory (the tracking video) in ``frames_<it>.npz``; with ``references`` also the oracle's
+    and the supervised actor's RMSE (:func:`pursuit.learn.evaluate.reference_rmses`)."""
     cfg, learner, it = load_run_checkpoint(run_dir, iteration)
     frozen = frozen_learner_config(cfg.learner)
     cases = test_cases(protocol, world)
@@ -71,6 +80,10 @@ def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, kee
     if greedy_too:
         out["vision_proprio_greedy"] = [run_case(world, frozen, learner, c, "vision_proprio", True, 0)["rmse"]
                                         for c in cases]
+    if references:  # what is reachable on these trajectories (Fig. 6's reference lines)
+        ref = reference_rmses(world, frozen, learner, protocol, cases, ("sampled", "greedy"))
+        out.update(oracle=ref["oracle"]["per_trajectory"], supervised=ref["supervised/sampled"]["per_trajectory"],
+                   supervised_greedy=ref["supervised/greedy"]["per_trajectory"], supervised_fit=ref["supervised_fit"])
     if keep_traces:
         np.savez_compressed(analysis_dir(run_dir) / f"gaze_{it:07d}.npz", **traces)
         np.savez_compressed(analysis_dir(run_dir) / f"frames_{it:07d}.npz", **frames)
@@ -97,7 +110,7 @@ def analyse_run(run_dir: Path, study: StudyConfig, on_stage: Callable[[str], Non
                 protocol = study.final if what == final_it else study.curve
                 final = what == final_it
                 result = evaluate_tracking(world, run_dir, what, protocol, keep_traces=final,
-                                           greedy_too=final and study.final_greedy)
+                                           greedy_too=final and study.final_greedy, references=final)
             else:
                 result = EXTRA_ANALYSES[what](world, run_dir, study)
             if result is None:  # the analysis does not apply to this architecture

@@ -114,7 +114,8 @@ def still_eye_rmse(world: World, case: TestCase) -> float:
 
 
 def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ecfg: EvalConfig,
-                     modes: tuple[str, ...] = ("sampled", "greedy"), progress=None, references: bool = False) -> dict:
+                     modes: tuple[str, ...] = ("sampled", "greedy"), progress=None, references: bool = False,
+                     conditions: tuple[str, ...] = CONDITIONS) -> dict:
     """RMSE per condition and action-selection mode, mean and per trajectory; with ``references`` also the oracle
     and the supervised actor (V+P, both modes) on the same trajectories (:mod:`pursuit.learn.references`)."""
     frozen = frozen_learner_config(cfg)
@@ -123,7 +124,7 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     if references:
         out.update(reference_rmses(world, frozen, learner, ecfg, cases, modes, progress))
     for mode in modes:
-        for condition in CONDITIONS:
+        for condition in conditions:
             rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
                      for i, c in enumerate(cases)]
             out[f"{condition}/{mode}"] = _summary(rmses)
@@ -163,7 +164,8 @@ def _summary(values: list[float]) -> dict:
 
 
 def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progress=None,
-                        modes: tuple[str, ...] = ("sampled", "greedy"), references: bool = False) -> dict:
+                        modes: tuple[str, ...] = ("sampled", "greedy"), references: bool = False,
+                        conditions: tuple[str, ...] = CONDITIONS) -> dict:
     """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`)."""
     from pursuit.config import from_dict
     from pursuit.learn.run import load_learner_state
@@ -174,4 +176,4 @@ def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progre
     learner = load_learner_state(data["learner"])
     return {"iteration": int(data["iteration"]),
             **evaluate_learner(world, cfg.learner, learner, ecfg, modes=modes, progress=progress,
-                               references=references)}
+                               references=references, conditions=conditions)}

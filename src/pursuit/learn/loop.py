@@ -64,12 +64,17 @@ class TrainConfig(Validated):
                               f"log_every_it = {self.log_every_it} (checkpoints fall on window boundaries)")
 
 
+# φ_v is nearly degenerate after a z-score (one common mode holds half its variance): whiten it, and keep statistics
+# that span both session types (memory 10k iterations) so they do not jump at a switch (docs/controller.md)
+VISUAL_NORM = feat.NormConfig(whiten_every=500, rate_floor=1e-4)
+
+
 @dataclass(frozen=True, kw_only=True)
 class LearnerConfig(Validated):
     """The learner: visual pathway, feature normalisation and controller."""
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
-    visual_norm: feat.NormConfig = field(default_factory=feat.NormConfig)
+    visual_norm: feat.NormConfig = field(default_factory=lambda: VISUAL_NORM)
     proprio_norm: feat.NormConfig = field(default_factory=feat.NormConfig)
     controller: NacConfig = field(default_factory=NacConfig)
 
@@ -316,9 +321,12 @@ def closed_loop_gain(m: dict[str, float], axis: str) -> dict[str, float]:
     var_ideal = m["ideal_sq"] - m["ideal"] ** 2
     var_expected = m["expected_sq"] - m["expected"] ** 2
     cov = m["cross"] - m["ideal"] * m["expected"]
-    gain = cov / var_ideal if var_ideal > 1e-12 else float("nan")
-    corr = cov / math.sqrt(var_ideal * var_expected) if var_ideal * var_expected > 1e-24 else float("nan")
-    return {f"gain_{axis}": gain, f"gain_corr_{axis}": corr}
+    out = {}  # undefined (a still eye, a policy that ignores its input) is left out, never written as NaN
+    if var_ideal > 1e-12:
+        out[f"gain_{axis}"] = cov / var_ideal
+    if var_ideal * var_expected > 1e-24:
+        out[f"gain_corr_{axis}"] = cov / math.sqrt(var_ideal * var_expected)
+    return out
 
 
 def window_diagnostics(cfg: LearnerConfig, st: LearnerState) -> tuple[list[dict[str, float]], LearnerState]:

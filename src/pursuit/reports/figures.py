@@ -230,6 +230,12 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         still = _mean_sem(np.concatenate([r.tracking[iterations[-1]]["still_eye"][:n_same] for r in rs]))
         numbers[f"{arch}/still_eye"] = still[0]
         ax.axhline(still[0], color="0.5", ls="--", lw=1, label="eye held still")
+        for key, label, style in (("supervised", "supervised actor (same features)", ":"), ("oracle", "oracle", "-.")):
+            if all(key in t for t in last):  # reachability references, at the final checkpoint
+                ref = _mean_sem(np.concatenate([t[key][:n_same] for t in last]))
+                numbers[f"{arch}/{key}"] = ref[0]
+                ax.axhline(ref[0], color="0.3", ls=style, lw=1, label=label)
+                rows.append([arch, iterations[-1], key, ref[0], ref[1], len(rs)])
         ax.set(xlabel="training iterations (thousands)", title=f"{ARCH_LABELS.get(arch, arch)}, {len(rs)} trial(s)")
         rows.append([arch, iterations[-1], "still_eye", still[0], still[1], len(rs)])
     axes[0, 0].set_ylabel("RMSE (deg/sample)")
