@@ -181,7 +181,9 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     from pathlib import Path
 
-    from pursuit.learn.evaluate import EvalConfig, evaluate_checkpoint
+    import torch
+
+    from pursuit.learn.evaluate import CONDITIONS, EvalConfig, evaluate_checkpoint
     from pursuit.learn.run import list_eval_checkpoints
     from pursuit.settings import resolve_config
     from pursuit.world.scene import World
@@ -195,15 +197,11 @@ def cmd_evaluate(args) -> int:
     if missing:
         raise ConfigError(f"no checkpoint at iteration {missing[0]}; available: {sorted(checkpoints)}")
     cfg = resolve_config(str(run / "config.toml"), [])
-    import torch
-
     torch.set_num_threads(cfg.train.threads)  # as training does: parallel evaluations must not oversubscribe
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed)
     modes = tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
         raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
-    from pursuit.learn.evaluate import CONDITIONS
-
     conditions = tuple(args.conditions.split(","))
     if not set(conditions) <= set(CONDITIONS):
         raise ConfigError(f"--conditions takes {', '.join(CONDITIONS)}, got {args.conditions!r}")

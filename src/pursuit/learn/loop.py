@@ -316,8 +316,9 @@ GAIN_MOMENTS = ("ideal", "expected", "ideal_sq", "expected_sq", "cross")
 
 
 def closed_loop_gain(m: dict[str, float], axis: str) -> dict[str, float]:
-    """Slope and correlation of the policy's expected acceleration on the ideal one (the slip just seen) over a
-    window, from its moments: 1 is pursuit, 0 an eye that ignores the slip (issue 11's headline diagnostic)."""
+    """Slope and correlation of the policy's expected acceleration on the ideal one (the slip just seen of what the
+    gaze falls on) over a window, from its moments: 1 is pursuit, 0 an eye that ignores the slip
+    (docs/controller.md, "Diagnostics")."""
     var_ideal = m["ideal_sq"] - m["ideal"] ** 2
     var_expected = m["expected_sq"] - m["expected"] ** 2
     cov = m["cross"] - m["ideal"] * m["expected"]
