@@ -145,3 +145,17 @@ def test_pathway_logits_add_up_to_the_policy():
     fwd = actor_forward(cfg, theta, torch.randn(1, 512), torch.randn(1, 16))
     b_out = theta[..., -11:]
     assert torch.allclose(torch.softmax(fwd.logits_visual + fwd.logits_proprio + b_out, -1), fwd.probs, atol=1e-6)
+
+
+def test_td_normalise_makes_the_actor_step_independent_of_the_reward_scale():
+    cfg = NacConfig(actor=SMALL, actor_rule="vanilla", td_normalise=True, actor_step=0.1)
+    thetas = []
+    for scale in (1.0, 10.0):
+        gen = torch.Generator().manual_seed(0)
+        st = init_nac(cfg, 1, torch.Generator().manual_seed(1))
+        for _ in range(20):
+            f_prev, f = torch.randn(1, 10, generator=gen), torch.randn(1, 10, generator=gen)
+            psi = torch.randn(st.theta.shape, generator=gen)
+            st, _ = nac_update(cfg, st, f_prev, psi, scale * torch.randn(1, generator=gen), f, torch.tensor([True]))
+        thetas.append(st.theta)
+    assert torch.allclose(thetas[0], thetas[1], atol=1e-5)
