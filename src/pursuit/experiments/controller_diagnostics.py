@@ -56,8 +56,6 @@ def reward_vs_slip(reward: np.ndarray, slip: np.ndarray, edges=(0, 0.1, 0.2, 0.4
 def feature_report(run_dir: str | Path, iteration: int | None = None, n_trajectories: int = 4,
                    length_it: int = 500, explore: float = 0.5, seed: int = 11) -> dict:
     """Slip read-out R² and reward-versus-slip on the hand, for one evaluation checkpoint."""
-    from dataclasses import replace
-
     from pursuit.experiments.analyses import load_run_checkpoint
     from pursuit.learn.evaluate import EvalConfig, frozen_learner_config, test_cases
     from pursuit.learn.references import record
@@ -67,7 +65,7 @@ def feature_report(run_dir: str | Path, iteration: int | None = None, n_trajecto
     world = World(cfg.world, seed=cfg.seed)
     try:
         cases = test_cases(EvalConfig(n_trajectories=n_trajectories, length_it=length_it, test_seed=seed), world)
-        data = record(world, frozen_learner_config(cfg.learner), replace(learner), cases, explore, seed)
+        data = record(world, frozen_learner_config(cfg.learner), learner, cases, explore, seed)
     finally:
         world.close()
     slip, phi_v = data.ideal.double().numpy(), data.phi_v.double().numpy()

@@ -23,12 +23,9 @@ from torch import Tensor
 
 from pursuit.config import Validated, param
 from pursuit.control.policy import ActorConfig, ActorLayout, init_actor
-from pursuit.learn.loop import LearnerConfig, LearnerState, learner_step, observation_tensors
+from pursuit.learn.loop import ACCELERATIONS, LearnerConfig, LearnerState, learner_step, observation_tensors
 from pursuit.rng import numpy_stream, torch_stream
-from pursuit.world.eye import ACTIONS_DEG
 from pursuit.world.scene import WorldStep
-
-ACCELERATIONS = np.asarray(ACTIONS_DEG)
 
 
 def oracle_actions(step: WorldStep) -> np.ndarray:
