@@ -126,3 +126,40 @@ def test_make_renderer_auto_falls_back_to_pybullet(monkeypatch, robot):
         assert type(r).__name__ == "PybulletRenderer"
     finally:
         r.close()
+
+
+def test_box_texcoords_project_each_triangle_onto_the_plane_it_faces():
+    from pursuit.world.render.mujoco_backend import box_texcoords
+
+    facing_z = [[0.0, 0.0, 0.5], [0.04, 0.0, 0.5], [0.0, 0.08, 0.51]]  # nearly horizontal: (u, v) = (x, y) / tile
+    facing_x = [[0.3, 0.0, 0.0], [0.3, 0.08, 0.0], [0.31, 0.0, 0.04]]  # nearly vertical, facing x: (y, z) / tile
+    uv = box_texcoords(np.array(facing_z + facing_x), tile_m=0.08)
+    assert uv.shape == (6, 2)
+    np.testing.assert_allclose(uv[:3], [[0, 0], [0.5, 0], [0, 1]])
+    np.testing.assert_allclose(uv[3:], [[0, 0], [1, 0], [0, 0.5]])
+
+
+def test_textured_hand_shows_texture_where_the_official_hand_is_uniform(mj, robot, pose):
+    """The option's point: patch contrast on the hand, with the same silhouette (docs/controller.md, "The textured hand")."""
+    from pursuit.world.render.mujoco_backend import MujocoRenderer
+
+    textured = MujocoRenderer(RenderConfig(backend="mujoco", hand_texture="dead_leaves"), robot)
+    try:
+        views = [pose(r, robot.cfg.home_arm_deg) for r in (mj, textured)]
+        (plain, skin), masks = [v.render_window() for v in views], [v.hand_mask_window() for v in views]
+    finally:
+        textured.close()
+    np.testing.assert_array_equal(masks[0], masks[1])
+    centre = np.s_[27:83, 27:83]
+    assert masks[0][centre].all()  # the fine window sees only the hand
+    assert skin[centre].std() > 5 * plain[centre].std()
+
+
+def test_textured_hand_needs_mujoco(robot):
+    from pursuit.config import ConfigError
+    from pursuit.world.render.pybullet_backend import PybulletRenderer
+
+    with pytest.raises(ConfigError, match="hand_texture.*MuJoCo"):
+        RenderConfig(backend="pybullet", hand_texture="dead_leaves")
+    with pytest.raises(ConfigError, match="needs the MuJoCo backend"):  # "auto" that fell back to pybullet
+        PybulletRenderer(RenderConfig(backend="auto", hand_texture="dead_leaves"), robot)

@@ -39,12 +39,22 @@ class RenderConfig(Validated):
     third_person_eye_m: tuple[float, float, float] = param((0.25, 0.85, 0.75), doc="third-person camera position (world, m)")
     third_person_target_m: tuple[float, float, float] = param((-0.35, 0.05, 0.3), doc="third-person look-at point (world, m)")
     third_person_fovy_deg: float = param(60.0, low=1.0, high=170.0, doc="third-person vertical field of view")
+    hand_texture: Literal["none", "dead_leaves"] = param(
+        "none", doc="none = the official uniform hand; dead_leaves = a skin-like texture on the hand (MuJoCo only)")
+    hand_texture_radii_mm: tuple[float, float] = param(
+        (0.6, 6.0), low=0.05, high=50.0, doc="smallest and largest disk radius of the hand's texture, mm")
 
     def _check(self) -> None:
         from pursuit.config import ConfigError
 
         if self.far_m <= self.near_m:
             raise ConfigError(f"far_m = {self.far_m} must exceed near_m = {self.near_m}")
+        if self.hand_texture_radii_mm[0] >= self.hand_texture_radii_mm[1]:
+            raise ConfigError(f"hand_texture_radii_mm = {self.hand_texture_radii_mm}: the first (smallest) radius "
+                              "must be below the second")
+        if self.hand_texture != "none" and self.backend == "pybullet":
+            raise ConfigError(f"hand_texture = {self.hand_texture!r} needs the MuJoCo backend (the hand's STL meshes "
+                              "have no texture coordinates that pybullet could use); set render.backend to mujoco")
 
 
 class Renderer(Protocol):

@@ -10,10 +10,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from pathlib import Path
+
+from pursuit.world.dead_leaves import dead_leaves
 from pursuit.world.render.base import RenderConfig, SceneRenderer, plane_rotation
-from pursuit.world.robot import ARM_JOINTS, EYE_JOINTS, EYE_LINK, WRIST_JOINTS, RobotModel
+from pursuit.world.robot import ARM_JOINTS, EYE_JOINTS, EYE_LINK, HAND_LINK, WRIST_JOINTS, RobotModel, load_mesh
 
 _MAX_PX = (1024, 1024)  # offscreen framebuffer; every image we render must fit inside it
+# The hand's texture (docs/controller.md, "The textured hand"): one fixed dead-leaves tile, the same for every run.
+HAND_TILE_PX = 512
+HAND_TILE_M = 0.08  # the tile repeats every 8 cm on the hand's surface
+HAND_TEXTURE_SEED = 0
+HAND_GREY_RANGE = (0.3, 0.9)  # grey levels of the darkest and brightest disks
 
 
 def _mujoco():
@@ -43,6 +51,24 @@ def _spec_from_urdf(robot: RobotModel):
     return mujoco.MjSpec.from_string(head + sep + block + tail)
 
 
+def box_texcoords(vertices: np.ndarray, tile_m: float) -> np.ndarray:
+    """Box-mapped texture coordinates of a triangle soup.
+
+    Args:
+        vertices: (3T, 3) m, three consecutive rows per triangle.
+        tile_m: the texture's side on the surface, m.
+
+    Returns:
+        (3T, 2) texture coordinates (in tiles; the texture repeats): each triangle's corners projected onto the
+        coordinate plane its normal is closest to, so no face stretches the texture by more than 1 / cos(54.7 deg) = 1.7.
+    """
+    tris = np.asarray(vertices, np.float64).reshape(-1, 3, 3)
+    facing = np.abs(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])).argmax(1)  # (T,) 0=x 1=y 2=z
+    in_plane = np.array([[1, 2], [0, 2], [0, 1]])[facing]  # (T, 2) the two axes spanning that plane
+    uv = np.take_along_axis(tris, np.repeat(in_plane[:, None, :], 3, 1), 2) / tile_m
+    return uv.reshape(-1, 2)
+
+
 class MujocoRenderer(SceneRenderer):
     """MuJoCo eye renderer; see :class:`pursuit.world.render.base.Renderer` for the methods.
 
@@ -70,6 +96,8 @@ class MujocoRenderer(SceneRenderer):
         spec.body(EYE_LINK).add_camera(name="reye", quat=[0, 1, 0, 0], fovy=60.0)
         self._add_light(spec)
         self._add_plane(spec)
+        if self.cfg.hand_texture == "dead_leaves":
+            self._texture_hand(spec)
         self.model = spec.compile()
         self.data = mj.MjData(self.model)
         m = self.model
@@ -117,6 +145,31 @@ class MujocoRenderer(SceneRenderer):
         body = spec.worldbody.add_body(name="plane", mocap=True, explicitinertial=True, mass=1.0, inertia=[1, 1, 1])
         body.add_geom(name="plane_geom", type=mj.mjtGeom.mjGEOM_MESH, meshname="plane_quad", material="plane_mat",
                       contype=0, conaffinity=0)
+
+    def _texture_hand(self, spec) -> None:
+        """Give the hand's meshes box-mapped texture coordinates and a dead-leaves texture.
+
+        STL meshes carry no texture coordinates, and MuJoCo's automatic mapping of a 2D texture projects along one
+        axis (streaks on faces parallel to it). So each hand mesh becomes a user mesh with the same vertices, and
+        each triangle takes (u, v) from the two world-scale coordinates of the plane it faces most (box mapping).
+        """
+        mj = self.mj
+        lo, hi = (r * HAND_TILE_PX / (HAND_TILE_M * 1e3) for r in self.cfg.hand_texture_radii_mm)  # mm -> texels
+        leaves = dead_leaves(np.random.default_rng(HAND_TEXTURE_SEED), HAND_TILE_PX, HAND_TILE_PX, lo, hi)
+        grey = HAND_GREY_RANGE[0] + (HAND_GREY_RANGE[1] - HAND_GREY_RANGE[0]) * leaves
+        tex = spec.add_texture(name="hand_tex", type=mj.mjtTexture.mjTEXTURE_2D, width=HAND_TILE_PX,
+                               height=HAND_TILE_PX, nchannel=3)
+        tex.data = np.repeat((grey * 255 + 0.5).astype(np.uint8)[:, :, None], 3, 2).tobytes()
+        mat = spec.add_material(name="hand_mat", rgba=[1, 1, 1, 1], specular=0.0, shininess=0.0, reflectance=0.0)
+        mat.textures[mj.mjtTextureRole.mjTEXROLE_RGB] = "hand_tex"
+        for geom in spec.body(HAND_LINK).geoms:
+            mesh = spec.mesh(geom.meshname)
+            vertices = load_mesh(Path(self.robot.mesh_dir) / Path(mesh.file).name).reshape(-1, 3) * mesh.scale
+            uv_mesh = spec.add_mesh(name=f"{geom.meshname}_uv", inertia=mj.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+            uv_mesh.uservert = vertices.reshape(-1).tolist()
+            uv_mesh.userface = list(range(len(vertices)))
+            uv_mesh.usertexcoord = box_texcoords(vertices, HAND_TILE_M).reshape(-1).tolist()
+            geom.meshname, geom.material, geom.rgba = uv_mesh.name, "hand_mat", [1, 1, 1, 1]
 
     def _apply_arm(self) -> None:
         for name, value in zip(ARM_JOINTS, self.arm_deg):
@@ -222,4 +275,4 @@ class MujocoRenderer(SceneRenderer):
             self.gl.free()
 
 
-__all__ = ["MujocoRenderer"]
+__all__ = ["MujocoRenderer", "box_texcoords"]

@@ -45,6 +45,11 @@ class PybulletRenderer(SceneRenderer):
     """
 
     def __init__(self, cfg: RenderConfig, robot: RobotModel):
+        if cfg.hand_texture != "none":  # backend "auto" fell back to pybullet
+            from pursuit.config import ConfigError
+
+            raise ConfigError(f"render.hand_texture = {cfg.hand_texture!r} needs the MuJoCo backend, which cannot "
+                              "render here (see `pursuit render --json`); use hand_texture = none")
         super().__init__(cfg, robot)
         self.client = p.connect(p.DIRECT)
         self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True, physicsClientId=self.client)
