@@ -8,9 +8,9 @@ MuJoCo cameras look along -z with +y up, ours along +z with +y down); ``mj_kinem
 
 from __future__ import annotations
 
-import numpy as np
-
 from pathlib import Path
+
+import numpy as np
 
 from pursuit.world.dead_leaves import dead_leaves
 from pursuit.world.render.base import RenderConfig, SceneRenderer, plane_rotation
