@@ -132,10 +132,10 @@ def _trial_folders(folder: Path) -> list[Path]:
     return sorted(found, key=lambda d: int(d.name[4:]))
 
 
-def cmd_train(args) -> int:
+def _train_targets(args) -> tuple[list[Path], list | None]:
+    """The run folders and configs (None when resuming: each folder's own) that ``train`` was asked for."""
     from dataclasses import replace
 
-    from pursuit.learn.run import DivergenceError, train_trials
     from pursuit.settings import resolve_config
 
     if args.resume:
@@ -145,48 +145,56 @@ def cmd_train(args) -> int:
         run_dirs = [folder] if (folder / "config.toml").exists() else _trial_folders(folder)
         if not run_dirs:
             raise ConfigError(f"cannot resume {folder}: it holds neither config.toml nor seed<k>/config.toml folders")
-        cfgs = None
-    else:
-        if not args.out:
-            raise ConfigError("give --out RUN (a new run folder) or --resume RUN")
-        if args.seeds and args.seed is not None:
-            raise ConfigError("give --seed or --seeds, not both")
-        overrides = list(args.overrides)
-        if args.architecture:
-            overrides.append("learner.encoder.architecture=" + args.architecture.replace("-", "_"))
-        if args.seed is not None:
-            overrides.append(f"seed={args.seed}")
-        if args.iterations is not None:
-            overrides.append(f"train.iterations={args.iterations}")
-        cfg = resolve_config(args.config, overrides)
-        if args.seeds:
-            try:
-                seeds = [int(x) for x in args.seeds.split(",")]
-            except ValueError:
-                raise ConfigError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {args.seeds!r}") from None
-            run_dirs = [Path(args.out) / f"seed{k}" for k in seeds]
-            cfgs = [replace(cfg, seed=k) for k in seeds]
-        else:
-            run_dirs, cfgs = [Path(args.out)], [cfg]
+        return run_dirs, None
+    if not args.out:
+        raise ConfigError("give --out RUN (a new run folder) or --resume RUN")
+    if args.seeds and args.seed is not None:
+        raise ConfigError("give --seed or --seeds, not both")
+    overrides = list(args.overrides)
+    if args.architecture:
+        overrides.append("learner.encoder.architecture=" + args.architecture.replace("-", "_"))
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    if args.iterations is not None:
+        overrides.append(f"train.iterations={args.iterations}")
+    cfg = resolve_config(args.config, overrides)
+    if not args.seeds:
+        return [Path(args.out)], [cfg]
+    try:
+        seeds = [int(x) for x in args.seeds.split(",")]
+    except ValueError:
+        raise ConfigError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {args.seeds!r}") from None
+    return [Path(args.out) / f"seed{k}" for k in seeds], [replace(cfg, seed=k) for k in seeds]
+
+
+def cmd_train(args) -> int:
+    from pursuit.learn.run import DivergenceError, train_trials
+    from pursuit.learn.stopping import TrainingStopped
+
+    run_dirs, cfgs = _train_targets(args)
+    again = f"pursuit train --resume {run_dirs[0].parent if len(run_dirs) > 1 else run_dirs[0]}"
     try:
         train_trials(run_dirs, cfgs, resume=bool(args.resume), progress=not args.quiet, groups=args.groups,
                      world_processes=args.world_processes)
     except DivergenceError as err:
         print(f"pursuit: {err}", file=sys.stderr)
         return 3
+    except TrainingStopped as stopped:
+        print(f"pursuit: {stopped}\ncontinue with: {again}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print(f"pursuit: stopped at once; continue from the last periodic checkpoint with: {again}", file=sys.stderr)
+        return 130
     print("run finished: " + ", ".join(map(str, run_dirs)))
     return 0
 
 
 def cmd_evaluate(args) -> int:
-    from pathlib import Path
+    from contextlib import nullcontext
 
-    import torch
-
-    from pursuit.learn.evaluate import CONDITIONS, EvalConfig, evaluate_checkpoint
     from pursuit.learn.run import list_eval_checkpoints
+    from pursuit.learn.run_folder import hold_run_folder
     from pursuit.settings import resolve_config
-    from pursuit.world.scene import World
 
     run = Path(args.run)
     checkpoints = list_eval_checkpoints(run)
@@ -197,6 +205,17 @@ def cmd_evaluate(args) -> int:
     if missing:
         raise ConfigError(f"no checkpoint at iteration {missing[0]}; available: {sorted(checkpoints)}")
     cfg = resolve_config(str(run / "config.toml"), [])
+    out_file = Path(args.out_file) if args.out_file else run / "evaluation.json"
+    with hold_run_folder(run, "evaluate") if out_file.resolve().parent == run.resolve() else nullcontext():
+        return _evaluate(args, run, cfg, checkpoints, chosen, out_file)
+
+
+def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_file: Path) -> int:
+    import torch
+
+    from pursuit.learn.evaluate import CONDITIONS, EvalConfig, check_evaluation_checkpoint, evaluate_checkpoint
+    from pursuit.world.scene import World
+
     torch.set_num_threads(cfg.train.threads)  # as training does: parallel evaluations must not oversubscribe
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed)
     modes = tuple(args.modes.split(","))
@@ -205,22 +224,24 @@ def cmd_evaluate(args) -> int:
     conditions = tuple(args.conditions.split(","))
     if not set(conditions) <= set(CONDITIONS):
         raise ConfigError(f"--conditions takes {', '.join(CONDITIONS)}, got {args.conditions!r}")
+    for it in set(chosen) | ({0} & set(checkpoints) if not args.no_untrained else set()):
+        check_evaluation_checkpoint(checkpoints[it], cfg)  # before the world's set-up: a wrong file fails at once
     world = World(cfg.world, seed=cfg.seed)
     results = {}
     try:
         for it in chosen:
             if 0 in checkpoints and 0 not in results and not args.no_untrained:
                 results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg, modes=modes, progress=_eval_progress(0),
-                                                 conditions=conditions)
+                                                 conditions=conditions, expected=cfg)
             if it not in results:  # the references (oracle, supervised actor) once, at the last checkpoint chosen
                 results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg, modes=modes,
                                                   references=args.references and it == chosen[-1],
-                                                  progress=_eval_progress(it), conditions=conditions)
+                                                  progress=_eval_progress(it), conditions=conditions, expected=cfg)
     finally:
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
                                            "test_seed": ecfg.test_seed}, "checkpoints": results}
-    Path(args.out_file or run / "evaluation.json").write_text(json.dumps(out, indent=2))
+    out_file.write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=2) if args.json else _format_eval(out))
     return 0
 
@@ -341,6 +362,7 @@ def cmd_figure(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pursuit", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("config", help="show the settings")
@@ -454,13 +476,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _expected_errors() -> dict[type, str]:
+    """Failures a user causes and can fix, by type: shown as one line (exit 2), not as a traceback."""
+    from pursuit.learn.checkpoint import CheckpointError
+    from pursuit.learn.run_folder import RunFolderBusy
+    from pursuit.world.render import MujocoUnavailable
+    from pursuit.world.robot import RobotModelError
+    from pursuit.world.workers import WorldProcessError
+
+    return {ConfigError: "configuration error", CheckpointError: "checkpoint error", RunFolderBusy: "run folder busy",
+            MujocoUnavailable: "renderer unavailable", RobotModelError: "robot model error",
+            WorldProcessError: "world process failed"}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if not args.verbose:
+        logging.getLogger("OpenGL").setLevel(logging.WARNING)  # "No OpenGL_accelerate module loaded" on every run
     try:
         return args.func(args)
-    except ConfigError as err:
+    except ConfigError as err:  # before the other imports: a config error needs none of them
+        if args.debug:
+            raise
         print(f"pursuit: configuration error: {err}", file=sys.stderr)
+        return 2
+    except Exception as err:
+        kind = next((name for cls, name in _expected_errors().items() if isinstance(err, cls)), None)
+        if kind is None or args.debug:
+            raise
+        print(f"pursuit: {kind}: {err}", file=sys.stderr)
         return 2
 
 

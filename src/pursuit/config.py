@@ -14,6 +14,8 @@ Errors are :class:`ConfigError` and always name the dotted key and the allowed r
 
 from __future__ import annotations
 
+import math
+import re
 import tomllib
 import types
 import typing
@@ -101,6 +103,8 @@ def _check_type(key: str, value: Any, tp: Any) -> None:
     origin = get_origin(tp)
     if tp is float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if ok and not math.isfinite(value):  # NaN passes every comparison, so it would slip through the bounds
+            raise ConfigError(f"{key} = {value!r} must be a finite number")
     elif tp is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif origin is Literal:
@@ -178,6 +182,9 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
 def from_dict(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
     """Build config ``cls`` from a nested dict. Unknown keys, wrong types and out-of-range values raise
     :class:`ConfigError` naming the dotted key. Missing keys take their defaults."""
+    if not isinstance(data, dict):
+        where = f"{prefix.rstrip('.')} " if prefix else "the top level "
+        raise ConfigError(f"{where}must be a table of settings (key = value), got {type(data).__name__} {data!r:.60}")
     hints = get_type_hints(cls)
     known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
     for key in data:
@@ -236,14 +243,14 @@ def load_toml(cls: type[T], path: str | Path) -> T:
     """Read a config file (TOML, or YAML by suffix) into ``cls``; errors name the file and key."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"cannot read config file {path}: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"config file {path} is not UTF-8 text (byte {err.start}); is it a config file?") from None
     try:
         if path.suffix in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text) or {}
+            data = _load_yaml(text)
         else:
             data = tomllib.loads(text)
     except Exception as err:  # noqa: BLE001 - any parse error becomes a clear config error
@@ -252,6 +259,23 @@ def load_toml(cls: type[T], path: str | Path) -> T:
         return from_dict(cls, data)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
+
+
+# YAML 1.1 (PyYAML) reads 1e6 as a string: a float needs a dot there. Accept what YAML 1.2 and TOML accept.
+_YAML_FLOAT = re.compile(r"""^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?$
+    |^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$""", re.X)
+
+
+def _load_yaml(text: str) -> Any:
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    # Tried after YAML's own int and float patterns, so integers stay integers.
+    Loader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML_FLOAT, list("-+0123456789."))
+    data = yaml.load(text, Loader=Loader)  # noqa: S506 - a SafeLoader subclass
+    return {} if data is None else data
 
 
 def save_toml(cfg: Any, path: str | Path) -> None:

@@ -75,3 +75,34 @@ def test_bad_file(tmp_path):
     bad.write_text("n = [")
     with pytest.raises(ConfigError, match="cannot parse"):
         load_toml(Outer, bad)
+
+
+@pytest.mark.parametrize("text", ["nan", "inf", "-inf"])
+def test_non_finite_numbers_fail_even_where_a_range_would_let_nan_through(text):
+    with pytest.raises(ConfigError, match=r"inner.distance_m = .* must be a finite number"):
+        apply_overrides(Outer(), [f"inner.distance_m={text}"])
+    with pytest.raises(ConfigError, match="inner.size .*finite"):
+        apply_overrides(Outer(), [f"inner.size=[1.0, {text}]"])
+
+
+def test_yaml_reads_scientific_notation_as_floats_and_integers_as_integers(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("n: 4\ninner:\n  distance_m: 5e-1\n  size: [1E0, 2]\n")
+    cfg = load_toml(Outer, path)
+    assert cfg.n == 4 and cfg.inner.distance_m == 0.5 and cfg.inner.size == (1.0, 2.0)
+
+
+@pytest.mark.parametrize("name, content, message", [
+    ("list.yaml", b"- 1\n- 2\n", "top level must be a table of settings"),
+    ("nested.yaml", b"inner: 3\n", "inner must be a table of settings"),
+    ("latin1.toml", "n = 3 # caf\u00e9\n".encode("latin-1"), "is not UTF-8 text"),
+    ("folder.toml", None, "cannot read config file"),
+])
+def test_malformed_config_files_are_clear_errors(tmp_path, name, content, message):
+    path = tmp_path / name
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    with pytest.raises(ConfigError, match=message):
+        load_toml(Outer, path)

@@ -18,9 +18,15 @@ class CheckpointError(RuntimeError):
     """A checkpoint that cannot be used; the message names the file and what is wrong."""
 
 
-def save_checkpoint(path: str | Path, payload: dict[str, Any], kind: str, architecture: str) -> None:
+class UnreadableCheckpoint(CheckpointError):
+    """The file is missing, truncated or corrupt (as opposed to a readable file of the wrong kind)."""
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any], kind: str, architecture: str,
+                    keep_previous: str | Path | None = None) -> None:
     """Write ``payload`` atomically (temporary file in the same folder, then rename): a crash never leaves a
-    half-written checkpoint under the final name."""
+    half-written checkpoint under the final name. With ``keep_previous`` the file it replaces is kept under that
+    name (a fallback should the new one ever be unreadable)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {"format": FORMAT, "version": FORMAT_VERSION, "kind": kind, "architecture": architecture, **payload}
@@ -30,6 +36,8 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any], kind: str, archit
             torch.save(data, fh)
             fh.flush()
             os.fsync(fh.fileno())
+        if keep_previous is not None and path.exists():
+            os.replace(path, keep_previous)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -45,11 +53,13 @@ def load_checkpoint(path: str | Path, kind: str, architecture: str | None = None
     """
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
+        raise UnreadableCheckpoint(f"checkpoint {path} does not exist")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - torch raises many types for damaged files
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(err).__name__}: {err})") from None
+        # torch's own message advises weights_only=False, which is unsafe and no help for a damaged file
+        raise UnreadableCheckpoint(f"checkpoint {path} is truncated or corrupt and cannot be read "
+                                   f"({type(err).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a pursuit checkpoint")
     if data.get("version") != FORMAT_VERSION:

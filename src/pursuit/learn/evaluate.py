@@ -164,15 +164,33 @@ def _summary(values: list[float]) -> dict:
     return {"mean": float(arr.mean()), "sem": sem, "per_trajectory": [float(v) for v in arr]}
 
 
+def check_evaluation_checkpoint(path: str | Path, expected) -> dict:
+    """Load an evaluation checkpoint of the run whose config (a RunConfig) is ``expected``, with the checks
+    ``train --resume`` makes (kind, format version, architecture, the same settings); returns its contents.
+
+    Raises:
+        CheckpointError: it is unreadable, of another kind or architecture, or from a run with other settings.
+    """
+    from pursuit.learn.run import check_same_run
+
+    data = load_checkpoint(path, kind="evaluation", architecture=expected.learner.encoder.architecture)
+    check_same_run(Path(path), data, expected)
+    return data
+
+
 def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progress=None,
                         modes: tuple[str, ...] = ("sampled", "greedy"), references: bool = False,
-                        conditions: tuple[str, ...] = CONDITIONS) -> dict:
-    """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`)."""
+                        conditions: tuple[str, ...] = CONDITIONS, expected=None) -> dict:
+    """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`).
+
+    ``expected`` (a RunConfig) is the config of the run folder the checkpoint sits in: the checkpoint must have
+    been written with it (the same checks as ``train --resume``), or :class:`CheckpointError` names what differs.
+    """
     from pursuit.config import from_dict
     from pursuit.learn.run import load_learner_state
     from pursuit.settings import RunConfig
 
-    data = load_checkpoint(path, kind="evaluation")
+    data = load_checkpoint(path, kind="evaluation") if expected is None else check_evaluation_checkpoint(path, expected)
     cfg = from_dict(RunConfig, data["config"])
     learner = load_learner_state(data["learner"])
     return {"iteration": int(data["iteration"]),

@@ -23,7 +23,7 @@ from pursuit.config import ConfigError, differing_keys, load_toml, save_toml, to
 from pursuit.control.nac import NacState
 from pursuit.encoder import features as feat
 from pursuit.encoder import pathway
-from pursuit.learn.checkpoint import load_checkpoint, save_checkpoint
+from pursuit.learn.checkpoint import CheckpointError, UnreadableCheckpoint, load_checkpoint, save_checkpoint
 from pursuit.learn.loop import (
     LearnerState,
     check_finite,
@@ -39,11 +39,14 @@ from pursuit.learn.loop import (
     window_row,
 )
 from pursuit.learn.metrics import MetricsSink, MetricWindow
+from pursuit.learn.run_folder import hold_run_folders, remove_orphan_temporaries, removed_on_failure
+from pursuit.learn.stopping import StopFlag, TrainingStopped, stop_on_signals
 from pursuit.settings import RunConfig
 from pursuit.world.scene import World
 
 log = logging.getLogger(__name__)
 RESUME_FILE = "resume.pt"
+PREVIOUS_RESUME_FILE = "resume.previous.pt"  # the one before: the fallback if resume.pt cannot be read
 TIMING_KEYS = ("it_per_s", "learner_ms", "world_ms")  # metrics that measure this machine, not the run
 
 
@@ -126,7 +129,7 @@ def prepare_run(run_dir: str | Path, cfg: RunConfig | None, resume: bool) -> Run
         if not config_path.exists():
             raise ConfigError(f"cannot resume {run_dir}: it holds no config.toml (not a pursuit run folder?)")
         return load_toml(RunConfig, config_path)
-    if (run_dir / RESUME_FILE).exists() or list_eval_checkpoints(run_dir):
+    if has_resume(run_dir) or list_eval_checkpoints(run_dir):
         raise ConfigError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out folder")
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     save_toml(cfg, config_path)
@@ -137,7 +140,46 @@ def prepare_run(run_dir: str | Path, cfg: RunConfig | None, resume: bool) -> Run
 def save_resume(run_dir: Path, cfg: RunConfig, world: World, learner: LearnerState, iteration: int) -> None:
     payload = {"iteration": iteration, "world": json.dumps(world.state()), "learner": learner_state_dict(learner),
                "config": to_dict(cfg)}
-    save_checkpoint(run_dir / RESUME_FILE, payload, kind="resume", architecture=cfg.learner.encoder.architecture)
+    save_checkpoint(run_dir / RESUME_FILE, payload, kind="resume", architecture=cfg.learner.encoder.architecture,
+                    keep_previous=run_dir / PREVIOUS_RESUME_FILE)
+
+
+def has_resume(run_dir: Path) -> bool:
+    return (run_dir / RESUME_FILE).exists() or (run_dir / PREVIOUS_RESUME_FILE).exists()
+
+
+def check_same_run(path: Path, data: dict, cfg: RunConfig) -> None:
+    """A checkpoint must have been written by the run whose ``config.toml`` it sits beside.
+
+    Raises:
+        CheckpointError: it was written with other settings (e.g. another run's file copied in).
+    """
+    keys = differing_keys(to_dict(cfg), data.get("config", {}))
+    if keys:
+        shown = ", ".join(keys[:5]) + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")
+        raise CheckpointError(f"{path} was written by a run with other settings than this run's config.toml "
+                              f"(they differ in {shown}); it does not belong to this run folder")
+
+
+def load_resume(run_dir: Path, cfg: RunConfig) -> dict:
+    """The run's resume checkpoint: ``resume.pt``, or the previous one, with a warning, if that is unreadable.
+
+    Raises:
+        CheckpointError: neither can be used, or the checkpoint belongs to another run.
+    """
+    arch = cfg.learner.encoder.architecture
+    latest, previous = run_dir / RESUME_FILE, run_dir / PREVIOUS_RESUME_FILE
+    try:
+        data, path = load_checkpoint(latest, kind="resume", architecture=arch), latest
+    except UnreadableCheckpoint as err:
+        if not previous.is_file():
+            raise
+        data, path = load_checkpoint(previous, kind="resume", architecture=arch), previous
+        log.warning("%s; resuming from the previous one, %s, at iteration %d instead (up to %d iterations, one "
+                    "checkpoint period, are computed again, with the same result)", err, previous.name,
+                    int(data["iteration"]), cfg.train.resume_every_it)
+    check_same_run(path, data, cfg)
+    return data
 
 
 def save_eval(run_dir: Path, cfg: RunConfig, learner: LearnerState, iteration: int) -> None:
@@ -197,41 +239,60 @@ def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None
         raise ConfigError(f"train_trials: {len(run_dirs)} run folders but {len(cfgs)} configs")
     if not 1 <= groups <= len(run_dirs):
         raise ConfigError(f"train_trials: groups = {groups} must be between 1 and the number of trials ({len(run_dirs)})")
-    cfgs = [prepare_run(d, None if cfgs is None else cfgs[i], resume) for i, d in enumerate(run_dirs)]
-    check_batchable(cfgs)
-    torch.set_num_threads(cfgs[0].train.threads)
-    members = [list(range(len(run_dirs)))[g::groups] for g in range(groups)]  # trial indexes of each group
-    if world_processes:
-        from pursuit.world.workers import WorldProcess
+    fresh = [d for d in run_dirs if not d.exists()]
+    with hold_run_folders(run_dirs, "train"):
+        for d in run_dirs:
+            for tmp in remove_orphan_temporaries(d):
+                log.info("removed %s, left by a writer that was killed mid-checkpoint", tmp)
+        with removed_on_failure(fresh):  # a run that cannot start leaves no half-made folder
+            cfgs = [prepare_run(d, None if cfgs is None else cfgs[i], resume) for i, d in enumerate(run_dirs)]
+            check_batchable(cfgs)
+            device = resolve_device(cfgs[0].train.device)
+            worlds = _make_worlds(cfgs, world_processes)
+        try:
+            torch.set_num_threads(cfgs[0].train.threads)
+            members = [list(range(len(run_dirs)))[g::groups] for g in range(groups)]  # trial indexes of each group
+            start, singles = _start_states(run_dirs, cfgs, worlds, resume)
+            learners = [to_device(stack_learners([singles[i] for i in m]), device) for m in members]
+            with stop_on_signals() as stop:
+                _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progress, stop_at, on_window,
+                            stop)
+        finally:
+            for world in worlds:
+                world.close()
+    return run_dirs
 
-        worlds = [WorldProcess(c.world, seed=c.seed) for c in cfgs]
+
+def _make_worlds(cfgs: list[RunConfig], world_processes: bool) -> list:
+    """One world per trial, in this process or each in its own; closes those made if one cannot be made."""
+    if world_processes:
+        from pursuit.world.workers import WorldProcess as make
     else:
-        worlds = [World(c.world, seed=c.seed) for c in cfgs]
+        make = World
+    worlds = []
     try:
-        start, singles = _start_states(run_dirs, cfgs, worlds, resume)
-        device = resolve_device(cfgs[0].train.device)
-        learners = [to_device(stack_learners([singles[i] for i in m]), device) for m in members]
-        _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progress, stop_at, on_window)
-    finally:
+        for c in cfgs:
+            worlds.append(make(c.world, seed=c.seed))
+    except BaseException:
         for world in worlds:
             world.close()
-    return run_dirs
+        raise
+    return worlds
 
 
 def _start_states(run_dirs: list[Path], cfgs: list[RunConfig], worlds: list, resume: bool
                   ) -> tuple[int, list[LearnerState]]:
     """The first iteration and one single-trial learner per trial: fresh, or from the resume checkpoints (whose
     world states are loaded into ``worlds``)."""
-    arch = cfgs[0].learner.encoder.architecture
-    resumable = [(d / RESUME_FILE).exists() for d in run_dirs]
+    resumable = [has_resume(d) for d in run_dirs]
     if not (resume and any(resumable)):
         return 0, [init_learner(c.learner, c.seed) for c in cfgs]
     if not all(resumable):
         missing = [str(d) for d, ok in zip(run_dirs, resumable, strict=True) if not ok]
         raise ConfigError(f"cannot resume these trials together: {', '.join(missing)} hold no {RESUME_FILE}")
     states, starts = [], []
-    for d, world in zip(run_dirs, worlds, strict=True):
-        data = load_checkpoint(d / RESUME_FILE, kind="resume", architecture=arch)
+    for d, cfg, world in zip(run_dirs, cfgs, worlds, strict=True):
+        data = load_resume(d, cfg)
         starts.append(int(data["iteration"]))
         world.load_state(json.loads(data["world"]))
         states.append(load_learner_state(data["learner"]))
@@ -242,10 +303,12 @@ def _start_states(run_dirs: list[Path], cfgs: list[RunConfig], worlds: list, res
     return starts[0], states
 
 
-def _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progress, stop_at, on_window) -> None:
+def _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progress, stop_at, on_window,
+                stop: StopFlag) -> None:
     """The iterations of :func:`train_trials`; groups take turns, and a world process steps while the next
     group computes. Metrics rows gain ``learner_ms`` and ``world_ms`` (this process's time per iteration in the
-    learner and waiting for or stepping the worlds)."""
+    learner and waiting for or stepping the worlds). When ``stop`` is set, the loop writes the resume checkpoints
+    at the end of the metrics window and raises :class:`TrainingStopped`."""
     tcfg = cfgs[0].train
     sinks = [MetricsSink(d, resume_iteration=start if resume else None) for d in run_dirs]
     windows_m = [MetricWindow() for _ in run_dirs]
@@ -277,13 +340,15 @@ def _train_loop(run_dirs, cfgs, worlds, members, learners, start, resume, progre
                 _write_window(cfgs[0], members, learners, steps, windows_m, sinks, clock, done, bar)
                 if on_window is not None:
                     on_window(done)
-            if saves:
+            stopping = logs and stop.requested is not None  # a window's end: the checkpoint holds everything
+            if saves or stopping:
                 checkpoint(save_resume, True, done)
+            if stopping:
+                raise TrainingStopped(run_dirs, done, stop.requested)
         sync(range(len(worlds)))
         checkpoint(save_eval, False, tcfg.iterations)  # the final state, whatever the checkpoint period
     finally:
-        if bar is not None:
-            bar.close()
+        _close_progress(bar)
 
 
 def _sync(worlds: list, steps: list, trials, clock: dict) -> None:
@@ -351,6 +416,11 @@ def _progress(enabled: bool, start: int, total: int):
     from tqdm import tqdm
 
     return tqdm(total=total, initial=start, unit="it", dynamic_ncols=True, smoothing=0.05)
+
+
+def _close_progress(bar) -> None:
+    if bar is not None:
+        bar.close()
 
 
 def _report(bar, row: dict) -> None:

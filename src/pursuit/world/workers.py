@@ -28,6 +28,9 @@ class WorldProcessError(RuntimeError):
 
 def _serve(conn, cfg: WorldConfig, seed: int) -> None:
     """Worker main loop: build the world, then answer (method, args) messages until ``close``."""
+    from pursuit.processes import die_with_parent
+
+    die_with_parent(ignore_interrupt=True)  # the training process decides when its worlds stop
     try:
         world = World(cfg, seed=seed)
     except Exception:  # noqa: BLE001 - the parent raises it with the traceback

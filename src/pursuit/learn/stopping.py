@@ -1,0 +1,65 @@
+"""Learn layer, stopping on request: Ctrl-C (SIGINT) or SIGTERM asks a training run to stop cleanly.
+
+The first signal sets a flag; the training loop sees it at the end of the current metrics window (at most
+``train.log_every_it`` iterations later), writes every trial's resume checkpoint there and raises
+:class:`TrainingStopped`. A window boundary is where a checkpoint holds everything (the window's running means are
+empty), so ``train --resume`` then continues exactly as if the run had not stopped. A second signal stops at once
+(``KeyboardInterrupt``); the run then resumes from its last periodic checkpoint.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class TrainingStopped(Exception):
+    """Training stopped on a signal after writing the resume checkpoints of ``run_dirs`` at ``iteration``."""
+
+    def __init__(self, run_dirs: list[Path], iteration: int, signal_name: str) -> None:
+        self.run_dirs, self.iteration, self.signal_name = list(run_dirs), iteration, signal_name
+        folders = " ".join(map(str, self.run_dirs))
+        super().__init__(f"stopped by {signal_name} at iteration {iteration}; saved the resume checkpoint of "
+                         f"{folders}")
+
+
+@dataclass
+class StopFlag:
+    """Set by the first stop signal: its name (``"SIGINT"``), else None."""
+
+    requested: str | None = None
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[StopFlag]:
+    """While inside: the first SIGINT/SIGTERM sets the yielded flag, a second raises ``KeyboardInterrupt``.
+    Outside the main thread (where Python cannot install handlers) the flag is never set."""
+    flag = StopFlag()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum, frame) -> None:
+        if flag.requested is not None:
+            raise KeyboardInterrupt(f"second stop signal ({signal.Signals(signum).name})")
+        flag.requested = signal.Signals(signum).name
+        log.warning("%s: the run stops at the end of this metrics window, after writing its resume checkpoint "
+                    "(send it again to stop at once)", flag.requested)
+
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    try:
+        yield flag
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+__all__ = ["STOP_SIGNALS", "StopFlag", "TrainingStopped", "stop_on_signals"]
