@@ -303,13 +303,22 @@ def cmd_pretrain(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    import shlex
+
+    from pursuit.experiments.backends import StudyStopped
     from pursuit.experiments.reproduce import reproduce
     from pursuit.experiments.study import study_config
 
     _import_pybullet_quietly()
     study = study_config(args.scale, args.overrides)
-    result = reproduce(args.out, study, backend=args.backend, workers=args.workers, address=args.address,
-                       train_only=args.train_only)
+    try:
+        result = reproduce(args.out, study, backend=args.backend, workers=args.workers, address=args.address,
+                           train_only=args.train_only)
+    except StudyStopped as stopped:
+        again = " ".join(["pursuit reproduce --out", args.out, "--scale", args.scale]
+                         + [f"--set {shlex.quote(o)}" for o in args.overrides])
+        print(f"pursuit: study {stopped}\ncontinue with: {again}", file=sys.stderr)
+        return 130
     print(f"study trained in {result}" if args.train_only else f"report written: {result}")
     return 0
 

@@ -182,8 +182,7 @@ def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from pursuit.config import from_dict
-    from pursuit.learn.checkpoint import load_checkpoint
-    from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints, train_trials
+    from pursuit.learn.run import has_resume, list_eval_checkpoints, load_resume, train_trials
 
     logging.basicConfig(level=logging.WARNING)
     batches: dict[tuple[int, bool], list[tuple[Path, RunConfig]]] = {}
@@ -191,8 +190,7 @@ def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
         path, cfg = Path(d), from_dict(RunConfig, c)
         if cfg.train.iterations in list_eval_checkpoints(path):
             continue
-        resume_file = path / RESUME_FILE
-        start = int(load_checkpoint(resume_file, kind="resume")["iteration"]) if resume_file.exists() else 0
+        start = int(load_resume(path, cfg)["iteration"]) if has_resume(path) else 0
         batches.setdefault((start, (path / "config.toml").exists()), []).append((path, cfg))
     for (_, resume), members in sorted(batches.items()):
         paths = [m[0] for m in members]

@@ -30,6 +30,9 @@ class TrainingStopped(Exception):
         super().__init__(f"stopped by {signal_name} at iteration {iteration}; saved the resume checkpoint of "
                          f"{folders}")
 
+    def __reduce__(self):  # so that it crosses a process pool intact
+        return type(self), (self.run_dirs, self.iteration, self.signal_name)
+
 
 @dataclass
 class StopFlag:
@@ -38,15 +41,34 @@ class StopFlag:
     requested: str | None = None
 
 
+_active = 0  # training loops running in this process (inside stop_on_signals)
+
+
+def training_active() -> bool:
+    """Whether a training loop of this process is running (it may be on its way to a checkpoint)."""
+    return _active > 0
+
+
 @contextmanager
 def stop_on_signals() -> Iterator[StopFlag]:
     """While inside: the first SIGINT/SIGTERM sets the yielded flag, a second raises ``KeyboardInterrupt``.
-    Outside the main thread (where Python cannot install handlers) the flag is never set."""
+    Outside the main thread (where Python cannot install handlers) the flag is never set; an ignored signal stays
+    ignored."""
+    global _active
     flag = StopFlag()
-    if threading.current_thread() is not threading.main_thread():
-        yield flag
-        return
+    _active += 1
+    try:
+        if threading.current_thread() is not threading.main_thread():
+            yield flag
+        else:
+            with _handlers(flag):
+                yield flag
+    finally:
+        _active -= 1
 
+
+@contextmanager
+def _handlers(flag: StopFlag) -> Iterator[None]:
     def handler(signum, frame) -> None:
         if flag.requested is not None:
             raise KeyboardInterrupt(f"second stop signal ({signal.Signals(signum).name})")
@@ -54,12 +76,14 @@ def stop_on_signals() -> Iterator[StopFlag]:
         log.warning("%s: the run stops at the end of this metrics window, after writing its resume checkpoint "
                     "(send it again to stop at once)", flag.requested)
 
-    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    # a process told to ignore Ctrl-C (a study's worker: its parent handles it) keeps ignoring it
+    handled = [s for s in STOP_SIGNALS if signal.getsignal(s) is not signal.SIG_IGN]
+    previous = {s: signal.signal(s, handler) for s in handled}
     try:
-        yield flag
+        yield
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
 
 
-__all__ = ["STOP_SIGNALS", "StopFlag", "TrainingStopped", "stop_on_signals"]
+__all__ = ["STOP_SIGNALS", "StopFlag", "TrainingStopped", "stop_on_signals", "training_active"]
