@@ -52,12 +52,14 @@ def cmd_config(args) -> int:
 
 def cmd_render(args) -> int:
     from pursuit.reports.views import render_views
+    from pursuit.settings import resolve_config
 
     _import_pybullet_quietly()
+    world_cfg = resolve_config(args.config, args.overrides).world  # preview any setting before a long run
     report = {}
     backends = ["pybullet", "mujoco"] if args.backend == "both" else [args.backend]
     for backend in backends:
-        report[backend] = render_views(args.out, backend, n_babble=args.poses, seed=args.seed)
+        report[backend] = render_views(args.out, backend, n_babble=args.poses, seed=args.seed, cfg=world_cfg)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -368,26 +370,53 @@ def cmd_figure(args) -> int:
     return 0
 
 
+EXAMPLES = {
+    "config": "pursuit config --list | grep controller",
+    "render": "pursuit render --out views --backend mujoco --set world.render.hand_texture=dead_leaves",
+    "bench": "pursuit bench --threads 1",
+    "pretrain": "pursuit pretrain --out bases --plot",
+    "stage2": "pursuit stage2 runs/r1",
+    "train": "pursuit train --out runs/r1 --set train.iterations=20000",
+    "reproduce": "pursuit reproduce --out study --scale smoke",
+    "analyse": "pursuit analyse runs/r1 --scale medium",
+    "figure": "pursuit figure all study/runs/*",
+    "diagnose": "pursuit diagnose runs/r1",
+    "evaluate": "pursuit evaluate runs/r1 --trajectories 3",
+}
+
+
+def _command(sub, name: str, help: str) -> argparse.ArgumentParser:  # noqa: A002 - argparse's own name
+    """A subcommand whose --help ends with an example."""
+    return sub.add_parser(name, help=help, description=help[0].upper() + help[1:] + ".",
+                          epilog=f"example: {EXAMPLES[name]}", formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pursuit", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="pursuit", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Learned, marker-free eye-hand tracking by predictive multisensory integration (Wijesinghe, "
+                    "Triesch & Shi 2018): train, evaluate and reproduce the paper's results.",
+        epilog="examples:\n" + "\n".join(f"  {e}" for e in EXAMPLES.values())
+               + "\n\n'pursuit COMMAND --help' describes one command.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("config", help="show the settings")
+    p = _command(sub, "config", help="show the settings")
     _add_config_args(p)
     p.add_argument("--list", action="store_true", help="every key with default, range and meaning")
     p.set_defaults(func=cmd_config)
 
-    p = sub.add_parser("render", help="write images of the scene and report hand coverage")
+    p = _command(sub, "render", help="write images of the scene and report hand coverage")
     p.add_argument("--out", required=True, help="output folder for the PNGs")
     p.add_argument("--backend", choices=["auto", "pybullet", "mujoco", "both"], default="both")
     p.add_argument("--poses", type=int, default=3, help="babbling poses besides home")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print hand coverage per pose and backend as JSON")
+    _add_config_args(p)
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("bench", help="timings per component and this machine's matmul throughput")
+    p = _command(sub, "bench", help="timings per component and this machine's matmul throughput")
     p.add_argument("--backend", choices=["auto", "pybullet", "mujoco", "all"], default="all")
     p.add_argument("--steps", type=int, default=200, help="timed steps per measurement (median reported)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (time on an otherwise idle machine)")
@@ -403,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("pretrain", help="pre-train the stage-1 GASSOM bases on natural images")
+    p = _command(sub, "pretrain", help="pre-train the stage-1 GASSOM bases on natural images")
     p.add_argument("--out", required=True, help="output file (.pt); with --plot also .png/.pdf of the bases")
     p.add_argument("--plot", action="store_true", help="draw the bases as the paper's 16x16 arrays (Fig. 4A,B)")
     p.add_argument("--seed", type=int, default=0)
@@ -411,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the diversity report as JSON")
     p.set_defaults(func=cmd_pretrain)
 
-    p = sub.add_parser("stage2", help="stage-2 health and drifting-grating tuning (Fig. 5) of a checkpoint")
+    p = _command(sub, "stage2", help="stage-2 health and drifting-grating tuning (Fig. 5) of a checkpoint")
     p.add_argument("run", help="run folder")
     p.add_argument("--checkpoint", type=int, metavar="ITER", help="iteration (default: the last)")
     p.add_argument("--out", help="output folder (default RUN/stage2)")
@@ -420,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_stage2)
 
-    p = sub.add_parser("train", help="train the model (or --resume a killed run)")
+    p = _command(sub, "train", help="train the model (or --resume a killed run)")
     p.add_argument("--out", help="new run folder")
     p.add_argument("--resume", metavar="RUN", help="continue this run exactly from its last checkpoint")
     _add_config_args(p)
@@ -435,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("reproduce", help="the whole study: train the grid, analyse, draw every figure, report")
+    p = _command(sub, "reproduce", help="the whole study: train the grid, analyse, draw every figure, report")
     p.add_argument("--out", required=True, help="study folder (runs are cached there; a rerun resumes)")
     p.add_argument("--scale", choices=["smoke", "medium", "paper"], default="paper",
                    help="smoke: every code path in minutes; medium: ~1 h on 2 cores; paper: the paper's protocol")
@@ -447,27 +476,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-only", action="store_true", help="train the grid; analyse and report later")
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("analyse", help="run every analysis of the study on existing training runs")
+    p = _command(sub, "analyse", help="run every analysis of the study on existing training runs")
     p.add_argument("runs", nargs="+", help="run folders (pursuit train --out RUN)")
     p.add_argument("--scale", choices=["smoke", "medium", "paper"], default="paper", help="the analyses' protocols")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a study setting, e.g. --set final.n_trajectories=5")
     p.set_defaults(func=cmd_analyse)
 
-    p = sub.add_parser("figure", help="draw one figure (or all) from saved run artifacts")
+    p = _command(sub, "figure", help="draw one figure (or all) from saved run artifacts")
     p.add_argument("name", help="all, bases, prediction, tuning, curves, frequency, heatmaps, ablation, appearance")
     p.add_argument("runs", nargs="+", help="run folders (study DIR/runs/*) with analysis/ artifacts")
     p.add_argument("--out", default="figures", help="output folder")
     p.set_defaults(func=cmd_figure)
 
-    p = sub.add_parser("diagnose", help="controller diagnostics of a run: gain, entropy, pathway logits, slip read-out")
+    p = _command(sub, "diagnose", help="controller diagnostics of a run: gain, entropy, pathway logits, slip read-out")
     p.add_argument("run", help="run folder")
     p.add_argument("--checkpoint", type=int, metavar="ITER", help="checkpoint for the feature measurements (default: last)")
     p.add_argument("--no-features", action="store_true", help="only the logged windows (no world, seconds)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_diagnose)
 
-    p = sub.add_parser("evaluate", help="tracking RMSE of a run's checkpoints (no learning)")
+    p = _command(sub, "evaluate", help="tracking RMSE of a run's checkpoints (no learning)")
     p.add_argument("run", help="run folder")
     p.add_argument("--checkpoint", type=int, metavar="ITER", help="iteration (default: the last)")
     p.add_argument("--all", action="store_true", help="every evaluation checkpoint (the Fig. 6 learning curve)")

@@ -1,5 +1,9 @@
 """Command-line errors are clear and name what is wrong."""
 
+import json
+
+import pytest
+
 from pursuit.cli import main
 
 
@@ -48,3 +52,28 @@ def test_train_seeds_writes_one_folder_per_trial_and_resumes_them(capsys, tmp_pa
         assert (tmp_path / f"seed{k}" / "checkpoints" / "eval_0000020.pt").exists()
         assert f"seed = {k}" in (tmp_path / f"seed{k}" / "config.toml").read_text()
     assert main(["train", "--resume", str(tmp_path), "--quiet"]) == 0  # finished: nothing left to train
+
+
+def test_every_command_has_an_example_that_parses_and_the_help_is_plain_text(capsys):
+    import shlex
+
+    from pursuit.cli import EXAMPLES, build_parser
+
+    parser = build_parser()
+    for name, example in EXAMPLES.items():
+        args = parser.parse_args(shlex.split(example.split("|")[0])[1:])
+        assert args.command == name, example
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--help"])
+    text = capsys.readouterr().out
+    assert "``" not in text and all(e in text for e in EXAMPLES.values())
+
+
+def test_render_previews_a_setting_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "views"
+    assert main(["render", "--out", str(out), "--backend", "mujoco", "--poses", "0", "--json",
+                 "--set", "world.render.hand_texture=dead_leaves"]) == 0
+    assert json.loads(capsys.readouterr().out)["mujoco"]["home"]["fine_55"] > 0.8
+    assert (out / "home_mujoco_fine.png").exists()
+    assert main(["render", "--out", str(out), "--backend", "pybullet", "--set",
+                 "world.render.hand_texture=dead_leaves"]) == 2  # a clear error: the texture needs MuJoCo

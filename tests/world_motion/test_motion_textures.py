@@ -110,6 +110,7 @@ def test_user_folder_screening(tmp_path):
     with pytest.warns(UserWarning, match="texels/deg"):  # 96 texels wide is far below 5 texels/deg
         report = bank.report()
     assert report["counts"] == {"folder:foliage": 2} and report["count"] == 2
+    assert bank.summary() == f"2 folder from {root}; native widths 100-120 texels, used at 96x64"
     only = TextureBank(TextureConfig(dir=str(root), categories=("foliage",), **SMALL))
     assert len(only) == 2
 

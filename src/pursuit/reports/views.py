@@ -45,16 +45,18 @@ def poses(cfg: WorldConfig, n_babble: int, seed: int) -> dict[str, np.ndarray]:
     return out
 
 
-def render_views(out_dir: str | Path, backend: str, n_babble: int = 3, seed: int = 0) -> dict[str, dict]:
+def render_views(out_dir: str | Path, backend: str, n_babble: int = 3, seed: int = 0,
+                 cfg: WorldConfig | None = None) -> dict[str, dict]:
     """Write the PNGs for every pose and return the hand coverage per pose.
 
     Files per pose: ``{pose}_{backend}_eye.png`` (320x240, windows outlined), ``_fine.png``, ``_coarse.png``,
-    ``_third_person.png``.
+    ``_third_person.png``. ``cfg`` is the world to show (default: the default world); ``backend`` overrides its
+    renderer.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cfg = WorldConfig()
+    cfg = WorldConfig() if cfg is None else cfg
     cfg = replace(cfg, render=replace(cfg.render, backend=backend))
+    out.mkdir(parents=True, exist_ok=True)
     world = World(cfg, seed=seed)
     name = type(world.renderer).__name__.replace("Renderer", "").lower()
     report = {}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
 import warnings
@@ -27,6 +28,7 @@ from pursuit.config import ConfigError, Validated, param
 from pursuit.rng import numpy_stream
 from pursuit.world.dead_leaves import dead_leaves, leaf_radii
 
+log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm")
 # skimage.data loaders whose files ship in the wheel and are CC0 / public domain (IMAGES.md §1a). Never add a
 # pooch-fetched loader here: offline it hangs for seconds and then fails.
@@ -278,6 +280,16 @@ class TextureBank:
             raise ConfigError(f"no textures available for source = {cfg.source!r} (n_dead_leaves = "
                               f"{cfg.n_dead_leaves}, dir = {cfg.dir!r})")
         self.entries: tuple[TextureEntry, ...] = tuple(entries)
+        log.info("textures: %s", self.summary())
+
+    def summary(self) -> str:
+        """One line: how many textures from which sources, their native widths and the size they are used at."""
+        counts = Counter(e.source for e in self.entries)
+        widths = [e.native_width for e in self.entries]
+        where = f" from {self.cfg.dir}" if "folder" in counts else ""
+        return (", ".join(f"{n} {src.replace('_', ' ')}" for src, n in counts.items()) + where
+                + f"; native widths {min(widths)}-{max(widths)} texels, used at {self.cfg.size_px[0]}x"
+                  f"{self.cfg.size_px[1]}")
 
     def _folder_entries(self) -> list[TextureEntry]:
         root = Path(self.cfg.dir).expanduser()
