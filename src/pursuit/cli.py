@@ -467,7 +467,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "reproduce", help="the whole study: train the grid, analyse, draw every figure, report")
     p.add_argument("--out", required=True, help="study folder (runs are cached there; a rerun resumes)")
     p.add_argument("--scale", choices=["smoke", "medium", "paper"], default="paper",
-                   help="smoke: every code path in minutes; medium: ~1 h on 2 cores; paper: the paper's protocol")
+                   help="smoke: every code path in minutes; medium: about 3 h on 2 cores; paper: the paper's protocol, about a day on 2 cores")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=2, help="runs at a time (one CPU each)")
     p.add_argument("--address", help="Ray cluster address (default: start a local Ray instance)")

@@ -196,3 +196,25 @@ def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_result
     reproduce(out, study_config("smoke"), backend="local", workers=2, figures=False)
     for spec in grid(study_config("smoke")):
         assert _tracking(out / "runs" / spec.run_id) == _tracking(smoke_study / "runs" / spec.run_id), spec.run_id
+
+
+def test_study_progress_gives_an_eta_from_measured_rates_and_the_report_path(tmp_path):
+    import io
+
+    from pursuit.experiments.reproduce import Progress
+    from pursuit.experiments.study import write_status
+
+    dirs = {name: tmp_path / name for name in ("a", "b", "c")}
+    for d in dirs.values():
+        d.mkdir()
+    write_status(dirs["a"], "train", iteration=100, of=1000)
+    write_status(dirs["c"], "done")
+    stream = io.StringIO()
+    progress = Progress(dirs, iterations=1000, workers=2, report=tmp_path / "report.md", stream=stream)
+    progress.first_seen["a"] = (0.0, 0)  # run a went from 0 to 100 iterations in 10 s: 10 it/s per worker
+    statuses = {n: json.loads((d / "status.json").read_text()) if (d / "status.json").exists() else {}
+                for n, d in dirs.items()}
+    assert progress.training_eta(statuses, now=10.0) == "2 min"  # (900 + 1000) iterations at 2 x 10 it/s = 95 s
+    progress({"done": ["c"], "running": ["a"], "queued": ["b"]})
+    line = stream.getvalue()
+    assert "done 1/3" in line and "a (train 0.1k/1k)" in line and f"report: {tmp_path / 'report.md'}" in line

@@ -88,8 +88,8 @@ class StudyConfig(Validated):
             raise ConfigError("architectures must include 'predictive' (the ablation compares against it)")
 
 
-#: presets: ``smoke`` exercises every code path in a minute or two; ``medium`` is what one 2-core machine
-#: trains in about an hour; ``paper`` is the paper's protocol.
+#: presets: ``smoke`` exercises every code path in minutes; ``medium`` takes about 3 h on a 2-core machine (with
+#: the analyses); ``paper`` is the paper's protocol, about a day there (README).
 SCALES: dict[str, list[str]] = {
     "smoke": [
         "trials=1", "iterations=60", "eval_every_it=30",
