@@ -87,8 +87,8 @@ def _save(fig, out_dir: Path, name: str, header: list[str], rows: list[list]) ->
     out_dir.mkdir(parents=True, exist_ok=True)
     png, pdf, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.pdf", out_dir / f"{name}.csv"
     fig.tight_layout()
-    fig.savefig(png, dpi=130)
-    fig.savefig(pdf)
+    fig.savefig(png, dpi=130, bbox_inches="tight")  # "tight": legends placed outside the axes stay in
+    fig.savefig(pdf, bbox_inches="tight")
     _plt().close(fig)
     with csv_path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -219,7 +219,9 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
                         color=f"C{c}")
             rows += [[arch, it, condition, mi, ei, len(rs)] for it, mi, ei in zip(iterations, m, e)]
             numbers[f"{arch}/{condition}/final"] = float(m[-1])
+            numbers[f"{arch}/{condition}/final_sem"] = float(e[-1])
             numbers[f"{arch}/{condition}/start"] = float(m[0])
+            numbers[f"{arch}/{condition}/start_sem"] = float(e[0])
         last = [r.tracking[iterations[-1]] for r in rs]
         if all("vision_proprio_greedy" in t for t in last):
             greedy = _mean_sem(np.concatenate([t["vision_proprio_greedy"][:n_same] for t in last]))
@@ -228,7 +230,7 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
                         label="V+P, most probable action")
             rows.append([arch, iterations[-1], "vision_proprio_greedy", greedy[0], greedy[1], len(rs)])
         still = _mean_sem(np.concatenate([r.tracking[iterations[-1]]["still_eye"][:n_same] for r in rs]))
-        numbers[f"{arch}/still_eye"] = still[0]
+        numbers[f"{arch}/still_eye"], numbers[f"{arch}/still_eye_sem"] = still
         ax.axhline(still[0], color="0.5", ls="--", lw=1, label="eye held still")
         for key, label, style in (("supervised", "supervised actor (same features)", ":"), ("oracle", "oracle", "-.")):
             if all(key in t for t in last):  # reachability references, at the final checkpoint
@@ -281,6 +283,9 @@ def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         ax_p.errorbar(freqs, p_m, yerr=p_e, marker="o", capsize=2, color=f"C{c}", label=LABELS[condition])
         for j, f in enumerate(freqs):
             numbers[f"{condition}/{f:g}/gain"], numbers[f"{condition}/{f:g}/phase_deg"] = float(g_m[j]), float(p_m[j])
+            # over trials; with one trial there is no uncertainty to compare against (NaN: verdicts inconclusive)
+            numbers[f"{condition}/{f:g}/gain_sem"] = float(g_e[j]) if len(pred) > 1 else math.nan
+            numbers[f"{condition}/{f:g}/phase_deg_sem"] = float(p_e[j]) if len(pred) > 1 else math.nan
             rows.append([condition, f, float(g_m[j]), float(g_e[j]), float(p_m[j]), float(p_e[j]), len(pred)])
     f_line = np.linspace(min(freqs), max(freqs), 50)
     for delay_ms, ls in ((150, ":"), (30, "-.")):  # Gauthier et al. 1988 delays as pure-delay phase (arithmetic)
@@ -290,7 +295,7 @@ def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     ax_g.ticklabel_format(axis="y", useOffset=False)
     ax_p.set(xlabel="frequency (Hz)", ylabel="phase (deg, negative = lag)", title="B  phase (model)")
     ax_g.legend(fontsize=6)
-    ax_p.legend(fontsize=6)
+    ax_p.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)  # outside: no point hidden
     fig.text(0.01, 0.005, "Human reference (Vercher et al. 1993, Figs. 2–3): no numbers available to us, shown "
              "qualitatively only: higher gain and less lag for self-moved targets.", fontsize=6)
     paths += _save(fig, Path(out_dir), "fig9_frequency_response", ["condition", "freq_hz", "gain_mean", "gain_sem",
@@ -387,7 +392,7 @@ def fig_appearance(runs: list[RunArtifacts], out_dir: Path) -> Figure:
             ax.bar(np.arange(3) + (k - 0.5) * 0.4, m, 0.4, yerr=e, capsize=2,
                    label="wrist fixed" if k == 0 else "wrist moving", color="0.6" if k == 0 else "C3")
             for c, mi, ei in zip(CONDITIONS, m, e):
-                numbers[f"{arch}/{c}/{key}"] = float(mi)
+                numbers[f"{arch}/{c}/{key}"], numbers[f"{arch}/{c}/{key}_sem"] = float(mi), float(ei)
                 rows.append([arch, c, key, float(mi), float(ei)])
         ax.set_xticks(np.arange(3), ["V+P", "V", "P"])
         ax.set_title(ARCH_LABELS.get(arch, arch), fontsize=9)

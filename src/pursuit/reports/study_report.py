@@ -26,22 +26,55 @@ def _row(claim, paper, ours, verdict, rule) -> dict:
     return {"claim": claim, "paper": paper, "ours": ours, "verdict": verdict, "rule": rule}
 
 
+INCONCLUSIVE = "inconclusive"
+BEYOND = " (each comparison beyond its standard error, else inconclusive)"
+
+
+def _less(n: dict, a: str, b: str) -> bool | None:
+    """Whether ``n[a] < n[b]`` by more than their combined standard error (``n[a + '_sem']``, ...); None when the
+    difference is within it, or within round-off (1e-6 relative) where no standard error is given, or when a
+    standard error is NaN (one trial: nothing to compare against)."""
+    x, y = n[a], n[b]
+    sx, sy = n.get(f"{a}_sem", 0.0), n.get(f"{b}_sem", 0.0)
+    if not (math.isfinite(sx) and math.isfinite(sy)):
+        return None
+    if abs(x - y) <= max(math.hypot(sx, sy), 1e-6 * max(abs(x), abs(y))):
+        return None
+    return x < y
+
+
+def _verdict(agree: list[bool | None], partly: list[bool | None] = ()) -> str:
+    """'agrees' if every comparison in ``agree`` holds, 'partly' if those in ``partly`` do, else 'disagrees';
+    'inconclusive' when a comparison the verdict rests on is within its uncertainty."""
+    if all(c is True for c in agree):
+        return "agrees"
+    if None in agree and not any(c is False for c in agree):
+        return INCONCLUSIVE
+    if partly and all(c is True for c in partly):
+        return "partly"
+    return INCONCLUSIVE if None in agree or None in partly else "disagrees"
+
+
 def _curve_claims(n: dict) -> list[dict]:
-    vp, v, p = (n.get(f"predictive/{c}/final") for c in ("vision_proprio", "vision", "proprio"))
-    still, start = n.get("predictive/still_eye"), n.get("predictive/vision_proprio/start")
+    arch = "predictive"
+    key = {c: f"{arch}/{c}/final" for c in ("vision_proprio", "vision", "proprio")}
+    vp, v, p = (n.get(k) for k in key.values())
+    still, start = n.get(f"{arch}/still_eye"), n.get(f"{arch}/vision_proprio/start")
     if None in (vp, v, p):
         return []
+    below_v, below_p = _less(n, key["vision_proprio"], key["vision"]), _less(n, key["vision_proprio"], key["proprio"])
+    below_still = _less(n, key["vision_proprio"], f"{arch}/still_eye")
+    below_start = _less(n, key["vision_proprio"], f"{arch}/vision_proprio/start")
     return [
         _row("Fig. 6: in steady state V+P tracks better than V or P alone", "V+P < V, P (qualitative)",
              f"V+P {_fmt(vp)}, V {_fmt(v)}, P {_fmt(p)} deg/sample",
-             "agrees" if vp < v and vp < p else ("partly" if vp < max(v, p) else "disagrees"),
-             "agrees: V+P below both; partly: below one"),
+             _verdict([below_v, below_p], [below_v or below_p]), "agrees: V+P below both; partly: below one" + BEYOND),
         _row("Fig. 6: the learned controller tracks the hand (RMSE falls with training)",
              "RMSE falls from the untrained level to a low steady state",
              f"V+P {_fmt(start)} → {_fmt(vp)} (most probable action: "
              f"{_fmt(n.get('predictive/vision_proprio_greedy/final'))}); eye held still {_fmt(still)}",
-             "agrees" if vp < still else ("partly" if vp < start else "disagrees"),
-             "agrees: below the still eye; partly: below the untrained model only"),
+             _verdict([below_still], [below_start]),
+             "agrees: below the still eye; partly: below the untrained model only" + BEYOND),
     ]
 
 
@@ -79,9 +112,12 @@ def _tuning_claims(n: dict) -> list[dict]:
     c, d = n["predictive/orientation_kl"], n["no_prediction/orientation_kl"]
     return [
         _row("Fig. 5: prediction narrows the preferred velocities of stage 2", "variance 0.3660 vs 0.4286",
-             f"{_fmt(a)} vs {_fmt(b)} (deg/sample)²", "agrees" if a < b else "disagrees", "agrees: lower with prediction"),
-        _row("Fig. 5: orientations closer to uniform with prediction", "KL 0.0113 vs 0.0397",
-             f"{_fmt(c)} vs {_fmt(d)}", "agrees" if c < d else "disagrees", "agrees: lower KL with prediction"),
+             f"{_fmt(a)} vs {_fmt(b)} (deg/sample)²",
+             _verdict([_less(n, "predictive/velocity_variance", "no_prediction/velocity_variance")]),
+             "agrees: lower with prediction (beyond round-off)"),
+        _row("Fig. 5: orientations closer to uniform with prediction", "KL 0.0113 vs 0.0397", f"{_fmt(c)} vs {_fmt(d)}",
+             _verdict([_less(n, "predictive/orientation_kl", "no_prediction/orientation_kl")]),
+             "agrees: lower KL with prediction (beyond round-off)"),
     ]
 
 
@@ -106,32 +142,40 @@ def _frequency_claims(n: dict) -> list[dict]:
     hi = f"{max(float(k.split('/')[1]) for k in n if k.endswith('/gain')):g}"
     g_vp, g_v, g_p = (n[f"{c}/{hi}/gain"] for c in ("vision_proprio", "vision", "proprio"))
     ph_vp, ph_v = n[f"vision_proprio/{hi}/phase_deg"], n[f"vision/{hi}/phase_deg"]
+    gain_above = _less(n, f"vision/{hi}/gain", f"vision_proprio/{hi}/gain")
+    lag_less = _less(n, f"vision/{hi}/phase_deg", f"vision_proprio/{hi}/phase_deg")
+    p_below = _less(n, f"proprio/{hi}/gain", f"vision_proprio/{hi}/gain")
+    one_trial = " (one trial: no uncertainty, so inconclusive)" if not math.isfinite(n.get(f"vision/{hi}/gain_sem", 0)) \
+        else ""
     return [
         _row(f"Fig. 9A: higher gain with proprioception at high frequency ({hi} Hz)", "gain V+P > V",
-             f"V+P {_fmt(g_vp)}, V {_fmt(g_v)}", "agrees" if g_vp > g_v else "disagrees", "agrees: V+P > V"),
+             f"V+P {_fmt(g_vp)}, V {_fmt(g_v)}{one_trial}", _verdict([gain_above]), "agrees: V+P > V" + BEYOND),
         _row(f"Fig. 9B: less phase lag with proprioception ({hi} Hz)", "phase V+P > V (less negative)",
-             f"V+P {_fmt(ph_vp)}°, V {_fmt(ph_v)}°", "agrees" if ph_vp > ph_v else "disagrees", "agrees: V+P > V"),
+             f"V+P {_fmt(ph_vp)}°, V {_fmt(ph_v)}°{one_trial}", _verdict([lag_less]), "agrees: V+P > V" + BEYOND),
         _row("Fig. 8C: proprioception alone drives pursuit at a lower gain", "0 < gain P < gain V+P",
-             f"P {_fmt(g_p)}, V+P {_fmt(g_vp)} at {hi} Hz", "agrees" if 0.1 < g_p < g_vp else "disagrees",
-             "agrees: 0.1 < P < V+P"),
+             f"P {_fmt(g_p)}, V+P {_fmt(g_vp)} at {hi} Hz{one_trial}", _verdict([g_p > 0.1, p_below]),
+             "agrees: 0.1 < P < V+P" + BEYOND),
     ]
 
 
 def _heatmap_claims(n: dict) -> list[dict]:
     s_vp, s_v, s_p = (n[f"{c}/spread_m"] for c in ("vision_proprio", "vision", "proprio"))
+    above_vp, above_v = _less(n, "vision_proprio/spread_m", "proprio/spread_m"), _less(n, "vision/spread_m",
+                                                                                       "proprio/spread_m")
     return [_row("Fig. 10: the gaze spreads more over the hand with proprioception only", "spread P > V+P, V",
                  f"median distance V+P {_fmt(s_vp * 100)} cm, V {_fmt(s_v * 100)} cm, P {_fmt(s_p * 100)} cm",
-                 "agrees" if s_p > max(s_vp, s_v) else ("partly" if s_p > min(s_vp, s_v) else "disagrees"),
-                 "agrees: P largest; partly: larger than one")]
+                 _verdict([above_vp, above_v], [above_vp or above_v]),
+                 "agrees: P largest; partly: larger than one (beyond round-off)")]
 
 
 def _appearance_claims(n: dict) -> list[dict]:
-    a, b = n.get("predictive/vision_proprio/on_hand"), n.get("predictive/vision/on_hand")
+    keys = "predictive/vision_proprio/on_hand", "predictive/vision/on_hand"
+    a, b = (n.get(k) for k in keys)
     if a is None or b is None:
         return []
     return [_row("Appearance: with the wrist moving, vision alone drifts off the hand sooner than V+P",
                  "qualitative (video)", f"time on hand V+P {_fmt(a)}, V {_fmt(b)}",
-                 "agrees" if a > b else "disagrees", "agrees: V+P on the hand longer")]
+                 _verdict([_less(n, keys[1], keys[0])]), "agrees: V+P on the hand longer" + BEYOND)]
 
 
 CLAIMS = {"curves": _curve_claims, "ablation": _ablation_claims, "tuning": _tuning_claims,
@@ -142,6 +186,30 @@ CLAIMS = {"curves": _curve_claims, "ablation": _ablation_claims, "tuning": _tuni
 def claims(figs: dict[str, Figure]) -> list[dict]:
     """Rows (claim, paper, ours, verdict, rule) for every figure that was drawn."""
     return [row for name, rule in CLAIMS.items() if name in figs for row in rule(figs[name].numbers)]
+
+
+# Figures drawn by one function get one caption each (the function's docstring describes them together).
+CAPTIONS = {
+    "fig8_frequency_traces": "Fig. 8: eye and target pan velocity at each test frequency, per condition (first "
+                             "predictive run).",
+    "fig9_frequency_response": "Fig. 9: velocity gain (A) and phase (B) against frequency per condition, mean ± s.e.m. "
+                               "over predictive trials; dotted and dash-dotted lines: the phase of a pure 150 ms and "
+                               "30 ms delay (human eye-alone and hand tracking, Gauthier et al. 1988).",
+}
+
+
+def scale_statement(study) -> str:
+    """The report's first line: this study's scale against the paper's, so that a small study's verdicts are
+    read as what they are."""
+    paper = type(study)()  # the defaults are the paper's protocol
+    text = (f"Scale: {study.iterations:,} training iterations per run ({study.iterations / paper.iterations:.1%} of "
+            f"the paper's {paper.iterations:,}), {study.trials} trial(s) per architecture (paper: {paper.trials}), "
+            f"final test {study.final.n_trajectories} × {study.final.length_it:,} iterations (paper: "
+            f"{paper.final.n_trajectories} × {paper.final.length_it:,}).")
+    reduced = (study.iterations < paper.iterations or study.trials < paper.trials
+               or study.final.n_trajectories < paper.final.n_trajectories)
+    return text + (" This is a reduced study: its verdicts describe this study, not a reproduction of the paper's "
+                   "results." if reduced else "")
 
 
 def write_report(out: str | Path, study, specs, figures: bool = True) -> Path:
@@ -157,8 +225,9 @@ def write_report(out: str | Path, study, specs, figures: bool = True) -> Path:
             missing[name] = str(err)
     table = claims(figs)
     blocks: list[tuple] = [("h1", "pursuit study report"),
-                           ("p", f"{len(runs)} runs: " + ", ".join(f"{r.run_dir.name} ({r.final_iteration:,} it)"
-                                                                    for r in runs) + "."),
+                           ("p", scale_statement(study)),
+                           ("p", f"{len(runs)} runs (architecture-trial-config hash): "
+                                 + ", ".join(f"{r.run_dir.name} ({r.final_iteration:,} it)" for r in runs) + "."),
                            ("p", "Study settings: " + ", ".join(f"{k} = {v}" for k, v in to_dict(study).items()
                                                                 if not isinstance(v, dict)) + "."),
                            ("h2", "Claims"),
@@ -169,7 +238,7 @@ def write_report(out: str | Path, study, specs, figures: bool = True) -> Path:
         doc = " ".join((FIGURES[name].__doc__ or "").split("\n\n")[0].split())
         for path in fig.paths:
             if path.suffix in (".png", ".gif"):
-                blocks.append(("img", path.relative_to(out).as_posix(), f"{path.stem}: {doc}"))
+                blocks.append(("img", path.relative_to(out).as_posix(), f"{path.stem}: {CAPTIONS.get(path.stem, doc)}"))
     for name, why in missing.items():
         blocks.append(("p", f"Figure {name} not drawn: {why}"))
     md_path = out / "report.md"
