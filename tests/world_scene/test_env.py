@@ -63,3 +63,45 @@ def test_vector_env(make_small_config):
         assert reward.shape == (2,) and not np.array_equal(obs["fine"][0], obs["fine"][1])
     finally:
         venv.close()
+
+
+def test_registered_id_bounded_proprio_and_uint8_images(make_small_config):
+    import gymnasium as gym
+
+    import pursuit.env  # noqa: F401 - registers the id
+    from pursuit.env import ENV_ID
+
+    env = gym.make(ENV_ID, config=make_small_config(), images="uint8")
+    try:
+        assert env.spec.max_episode_steps == 500
+        space = env.observation_space
+        assert np.isfinite(space["proprio"].low).all() and np.isfinite(space["proprio"].high).all()
+        assert space["fine"].shape == (1, 55, 55) and space["fine"].dtype == np.uint8
+        obs, _ = env.reset(seed=3)
+        assert space.contains(obs)
+        for _ in range(20):
+            obs = env.step(env.action_space.sample())[0]
+            assert space.contains(obs)
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="images must be"):
+        PursuitEnv(make_small_config(), images="rgb")
+
+
+def test_stable_baselines3_ppo_trains_a_cnn_policy_on_the_env(make_small_config):
+    """The README's example, shortened: SB3's MultiInputPolicy uses its CNN on the uint8 foveae."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
+
+    env = PursuitEnv(make_small_config(), images="uint8")
+    try:
+        model = sb3.PPO("MultiInputPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu")
+        extractor = model.policy.features_extractor
+        assert isinstance(extractor, CombinedExtractor)
+        assert isinstance(extractor.extractors["fine"], NatureCNN)  # an image, not a flattened vector
+        model.learn(total_timesteps=256)
+        action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
+        assert env.action_space.contains(action)
+    finally:
+        env.close()
