@@ -540,11 +540,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pursuit: configuration error: {err}", file=sys.stderr)
         return 2
     except Exception as err:
-        kind = next((name for cls, name in _expected_errors().items() if isinstance(err, cls)), None)
+        kind = _expected_kind(err)
         if kind is None or args.debug:
             raise
         print(f"pursuit: {kind}: {err}", file=sys.stderr)
         return 2
+
+
+def _expected_kind(err: BaseException) -> str | None:
+    """The kind of an expected failure, also when it is the cause of another (a study run that failed in a
+    worker arrives as "study run ... failed" caused by the worker's error); None for anything else (a bug)."""
+    kinds = _expected_errors()
+    while err is not None:
+        kind = next((name for cls, name in kinds.items() if isinstance(err, cls)), None)
+        if kind is not None:
+            return kind
+        err = err.__cause__
+    return None
 
 
 if __name__ == "__main__":

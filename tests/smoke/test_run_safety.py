@@ -170,3 +170,20 @@ def test_expected_failures_are_one_line_and_exit_2(tmp_path, capsys, make, args,
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and "weights_only" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_a_study_run_that_fails_on_a_corrupt_checkpoint_is_one_line(tmp_path, capsys):
+    from pursuit.experiments.study import grid, run_folder, study_config
+
+    study = study_config("smoke", ['architectures=["predictive"]'])
+    spec = grid(study)[0]
+    run_dir = run_folder(tmp_path, spec)
+    train(run_dir, spec.config, progress=False, stop_at=35)  # a resume checkpoint at 30, none before it
+    (run_dir / RESUME_FILE).write_bytes(os.urandom(1000))
+    code = main(["reproduce", "--out", str(tmp_path), "--scale", "smoke", "--set", 'architectures=["predictive"]',
+                 "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("pursuit: checkpoint error: study run") and "truncated or corrupt" in last
+    assert "Traceback" not in err
