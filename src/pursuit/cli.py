@@ -215,6 +215,7 @@ def cmd_evaluate(args) -> int:
 def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_file: Path) -> int:
     import torch
 
+    from pursuit.config import apply_overrides
     from pursuit.learn.evaluate import CONDITIONS, EvalConfig, check_evaluation_checkpoint, evaluate_checkpoint
     from pursuit.world.scene import World
 
@@ -228,7 +229,10 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
         raise ConfigError(f"--conditions takes {', '.join(CONDITIONS)}, got {args.conditions!r}")
     for it in set(chosen) | ({0} & set(checkpoints) if not args.no_untrained else set()):
         check_evaluation_checkpoint(checkpoints[it], cfg)  # before the world's set-up: a wrong file fails at once
-    world = World(cfg.world, seed=cfg.seed)
+    bad = [o for o in args.world_overrides if not o.strip().startswith("world.")]
+    if bad:
+        raise ConfigError(f"--world-set changes the test world only: keys start with 'world.', got {bad[0]!r}")
+    world = World(apply_overrides(cfg, args.world_overrides).world, seed=cfg.seed)
     results = {}
     try:
         for it in chosen:
@@ -242,7 +246,8 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
     finally:
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
-                                           "test_seed": ecfg.test_seed}, "checkpoints": results}
+                                           "test_seed": ecfg.test_seed, "world_overrides": args.world_overrides},
+           "checkpoints": results}
     out_file.write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=2) if args.json else _format_eval(out))
     return 0
@@ -509,6 +514,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-untrained", action="store_true", help="skip the untrained (iteration 0) reference")
     p.add_argument("--no-references", dest="references", action="store_false",
                    help="skip the oracle and supervised-actor references (evaluated at the last checkpoint chosen)")
+    p.add_argument("--world-set", dest="world_overrides", action="append", default=[], metavar="world.KEY=VALUE",
+                   help="test in a changed world, e.g. --world-set world.render.hand_texture=none (the learner is "
+                        "the run's; the change is recorded in the JSON)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
     return parser

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from test_train_evaluate import short_config
+from .test_train_evaluate import short_config
 
 import pursuit.learn.evaluate as ev
 from pursuit.cli import main
@@ -71,3 +71,30 @@ def test_evaluate_command(tmp_path, capsys):
     assert set(ck) == {"0", "40"}
     for key in ("vision_proprio/sampled", "vision/greedy", "proprio/sampled", "still_eye"):
         assert len(ck["40"][key]["per_trajectory"]) == 2 and np.isfinite(ck["40"][key]["mean"])
+
+
+def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):
+    """--world-set tests the run's learner in another world (here: the textured hand) and says so in the JSON."""
+    import pursuit.world.scene as scene
+
+    worlds = []
+
+    class Recording(scene.World):
+        def __init__(self, cfg, seed, **kw):
+            worlds.append(cfg)
+            super().__init__(cfg, seed, **kw)
+
+    monkeypatch.setattr(scene, "World", Recording)
+    run = tmp_path / "run"
+    train(run, short_config("train.iterations=20", "train.eval_every_it=20"), progress=False)
+    args = ["evaluate", str(run), "--trajectories", "1", "--length", "8", "--no-untrained", "--no-references",
+            "--modes", "sampled", "--conditions", "vision_proprio"]
+    assert main(args + ["--out-file", str(tmp_path / "plain.json")]) == 0
+    assert main(args + ["--out-file", str(tmp_path / "skin.json"),
+                        "--world-set", "world.render.hand_texture=dead_leaves"]) == 0
+    plain, skin = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("plain", "skin"))
+    assert skin["protocol"]["world_overrides"] == ["world.render.hand_texture=dead_leaves"]
+    assert plain["protocol"]["world_overrides"] == []
+    assert [w.render.hand_texture for w in worlds] == ["none", "dead_leaves"]
+    assert main(args + ["--world-set", "seed=3"]) == 2
+    assert "keys start with 'world.'" in capsys.readouterr().err
