@@ -5,12 +5,13 @@ import json
 import numpy as np
 import pytest
 import torch
-from .test_train_evaluate import short_config
 
 import pursuit.learn.evaluate as ev
 from pursuit.cli import main
 from pursuit.learn.loop import init_learner, learner_step
 from pursuit.learn.run import train
+
+from .test_train_evaluate import short_config
 
 
 def test_conditions_remove_what_they_claim(tmp_path, monkeypatch):
