@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from pursuit import __version__
-from pursuit.config import ConfigError, differing_keys, load_toml, save_toml, to_dict
+from pursuit.config import ConfigError, differing_keys, from_dict, load_toml, save_toml, to_dict
 from pursuit.control.nac import NacState
 from pursuit.encoder import features as feat
 from pursuit.encoder import pathway
@@ -154,7 +154,11 @@ def check_same_run(path: Path, data: dict, cfg: RunConfig) -> None:
     Raises:
         CheckpointError: it was written with other settings (e.g. another run's file copied in).
     """
-    keys = differing_keys(to_dict(cfg), data.get("config", {}))
+    try:  # through the config class, so that a setting added since the checkpoint was written takes its default
+        written = to_dict(from_dict(RunConfig, data.get("config", {})))
+    except ConfigError as err:
+        raise CheckpointError(f"{path} holds settings this version of pursuit cannot read ({err})") from None
+    keys = differing_keys(to_dict(cfg), written)
     if keys:
         shown = ", ".join(keys[:5]) + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")
         raise CheckpointError(f"{path} was written by a run with other settings than this run's config.toml "
