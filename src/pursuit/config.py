@@ -212,13 +212,6 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def replace_dotted(cfg: T, key: str, value: Any) -> T:
-    """Return ``cfg`` with the dotted ``key`` set to ``value`` (already parsed), validated."""
-    data = to_dict(cfg)
-    _set_dotted(data, key, value)
-    return from_dict(type(cfg), data)
-
-
 def parse_value(text: str) -> Any:
     """Parse a command-line value with TOML rules (``0.5``, ``true``, ``[1, 2]``, ``"x"``); bare words are strings."""
     try:
@@ -311,7 +304,6 @@ __all__ = [
     "load_toml",
     "param",
     "parse_value",
-    "replace_dotted",
     "save_toml",
     "to_dict",
 ]

@@ -162,7 +162,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGKILL"])  # SIGTERM takes SIGINT's path (one handler)
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGKILL"])
 def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_results(smoke_study, tmp_path, sig):
     """Ctrl-C, SIGTERM or kill -9 of `pursuit reproduce` while its workers train: no worker survives it, and the
     study, run again, gives the uninterrupted study's results."""

@@ -23,7 +23,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
-from pursuit.control.policy import N_AXES, ActorConfig, ActorLayout, init_actor
+from pursuit.control.policy import N_AXES, ActorConfig, init_actor
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -164,8 +164,3 @@ def entropy_step(cfg: NacConfig, state: NacState, entropy_grad: Tensor, allowed:
         bonus = bonus * torch.exp2(-state.n_updates.to(bonus.dtype) / cfg.entropy_half_life)
     scale = cfg.actor_step * bonus * allowed.to(state.theta.dtype)
     return replace(state, theta=state.theta + scale[:, None, None] * entropy_grad)
-
-
-def n_actor_params(cfg: NacConfig) -> int:
-    """Parameters per axis (about 27.6k at the paper's sizes)."""
-    return ActorLayout.of(cfg.actor).n_params
