@@ -1,4 +1,4 @@
-"""Planted ground truth for GASSOM tests: data from the generative model (ALGORITHMS §3.2) with known
+"""Planted ground truth for GASSOM tests: data from the generative model (docs/model.md §3.2) with known
 subspaces and a known slow Markov chain."""
 
 from __future__ import annotations

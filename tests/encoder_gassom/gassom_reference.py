@@ -1,4 +1,4 @@
-"""Plain-Python reference GASSOM (loops over streams and nodes), written straight from ALGORITHMS §3.3–3.6."""
+"""Plain-Python reference GASSOM (loops over streams and nodes), written straight from docs/model.md §3.3–3.6."""
 
 from __future__ import annotations
 

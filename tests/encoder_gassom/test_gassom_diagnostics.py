@@ -53,7 +53,7 @@ def test_gabor_set_scores_like_tuning_md():
     gab = torch.stack([dg.gabor_pair(float(a), float(b), phase_deg=float(c)) for a, b, c in zip(o, f, ph)])
     rep = dg.scale_report(gab)
     assert rep["phase_fraction"] == 1.0 and rep["orientation_kl"] < 0.1
-    assert 0.15 < rep["overlap"] < 0.3  # TUNING §10.1: hand-made Gabor sets 0.21–0.24
+    assert 0.15 < rep["overlap"] < 0.3  # docs/tuning.md §10.1: hand-made Gabor sets 0.21–0.24
     ok = dg.accepts(rep)
     assert ok["top2<=0.4"] and ok["orientation_kl<=0.2"] and ok["phase>=0.7"] and ok["sf_spread"]
     rnd = dg.scale_report(_random_bases(256, 100))

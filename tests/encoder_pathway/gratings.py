@@ -8,7 +8,7 @@ from pursuit.encoder import gassom as gs
 
 
 def gabor_stage1(n_nodes: int, gen: torch.Generator, n_scales: int = 2) -> gs.GassomState:
-    """A hand-made stage 1: random Gabor quadrature pairs on 10x10 patches (TUNING §2 'Gabor init')."""
+    """A hand-made stage 1: random Gabor quadrature pairs on 10x10 patches (docs/tuning.md §2 'Gabor init')."""
     yy, xx = torch.meshgrid(torch.arange(10.0), torch.arange(10.0), indexing="ij")
     shape = (n_scales, n_nodes)
     theta = torch.rand(shape, generator=gen) * math.pi

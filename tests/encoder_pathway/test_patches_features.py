@@ -1,4 +1,4 @@
-"""Patches (ALGORITHMS §2), pyramid reduce (§1), phi_v (Eq. 5-6), reward (Eq. 11-12) and the guarded z-score."""
+"""Patches (docs/model.md §2), pyramid reduce (docs/model.md §1), phi_v (Eq. 5-6), reward (Eq. 11-12) and the guarded z-score."""
 
 import numpy as np
 import torch

@@ -1,4 +1,4 @@
-"""The whole visual pathway (ALGORITHMS §0, §7) for all three architectures, on small stage sizes."""
+"""The whole visual pathway (docs/model.md §0, §7) for all three architectures, on small stage sizes."""
 
 import io
 from dataclasses import replace
@@ -93,7 +93,7 @@ def test_bench_encoder_runs():
 
 @pytest.mark.parametrize("architecture, z_dim", [("no_prediction", 198), ("predictive", 99 + 2 * 256)])
 def test_span_form_is_exact(architecture, z_dim):
-    """TUNING §9.1: the span-form stage 2 sees exactly the 1024-d input, rotated (x2 = y·Vᵀ)."""
+    """docs/tuning.md §9.1: the span-form stage 2 sees exactly the 1024-d input, rotated (x2 = y·Vᵀ)."""
     g = torch.Generator().manual_seed(5)
     s1 = gs.init_state(gs.GassomConfig(), 2, g)
     st2 = s2.Stage2Config(n_nodes=16, burnin_it=3, belief_reset_it=0, warmup_it=0)

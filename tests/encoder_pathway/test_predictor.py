@@ -1,4 +1,4 @@
-"""Prediction module (Eq. 3, ALGORITHMS §4): batched = loop over nodes, identity at init, learns a planted rotation."""
+"""Prediction module (Eq. 3, docs/model.md §4): batched = loop over nodes, identity at init, learns a planted rotation."""
 
 from dataclasses import replace
 

@@ -1,4 +1,4 @@
-"""Sparse-coding pathway (ALGORITHMS §7.2): matching pursuit and the online dictionary step."""
+"""Sparse-coding pathway (docs/model.md §7.2): matching pursuit and the online dictionary step."""
 
 import torch
 

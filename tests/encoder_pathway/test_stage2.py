@@ -1,4 +1,4 @@
-"""Stage 2 (TUNING §9.4 recipe) on drifting gratings: stays non-collapsed; phases and resets behave."""
+"""Stage 2 (docs/tuning.md §9.4 recipe) on drifting gratings: stays non-collapsed; phases and resets behave."""
 
 import torch
 
@@ -18,7 +18,7 @@ def _run(cfg: s2.Stage2Config, iters: int = 300, n1: int = 64, batch: int = 2):
     for it in range(iters):
         w = grating_windows(batch, g)
         p0, p1 = gs.project(s1, extract_patches(w[0])), gs.project(s1, extract_patches(w[1]))
-        _, st = s2.stage2_step(cfg, st, torch.cat([p1.flatten(-2), p0.flatten(-2)], -1))  # [p(t); p(t-1)], §7.1
+        _, st = s2.stage2_step(cfg, st, torch.cat([p1.flatten(-2), p0.flatten(-2)], -1))  # [p(t); p(t-1)], docs/model.md §7.1
         if it == iters - 101:
             _, st = s2.reset_window(st)
     live, _ = s2.reset_window(st)

@@ -112,7 +112,7 @@ def _tiny_learner(architecture: str):
 
 
 def _hand_x2(enc, arch, x_prev, x_now, u):
-    """Stage-2 input written out (§3.11 / §7.1): zero-mean unit-norm [p(t); p_hat(t)] or [p(t); p(t-1)]."""
+    """Stage-2 input written out (docs/model.md §3.12 / §7.1): zero-mean unit-norm [p(t); p_hat(t)] or [p(t); p(t-1)]."""
     p_prev, p_now = gs.project(enc.stage1, x_prev), gs.project(enc.stage1, x_now)
     second = pred.predict(enc.predictor, p_prev, u) if arch == "predictive" else p_prev
     return gs.normalise(torch.cat([p_now.flatten(-2), second.flatten(-2)], -1))  # (1,S,G,D)

@@ -1,4 +1,4 @@
-"""NumPy forward kinematics against pybullet and SIMULATOR.md; projection and gaze angles."""
+"""NumPy forward kinematics against pybullet and docs/world.md §1.3, §2; projection and gaze angles."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Control, learning rule: natural actor-critic with advantage parameters (Bhatnagar et al. 2009, Algorithm 3),
 applied to the tanh actor of :mod:`pursuit.control.policy` with a linear critic on the 528 features.
 
-One transition (s, a, r, s') per call, batched over B independent trials (ALGORITHMS.md §6.3-6.5):
+One transition (s, a, r, s') per call, batched over B independent trials (docs/model.md §6.3-6.5):
 
     J  ← (1-η_J) J + η_J r                            average reward
     δ  = r - J + ξ V(s') - V(s)                       TD error (ξ = 0.3, AEC convention)
@@ -9,8 +9,8 @@ One transition (s, a, r, s') per call, batched over B independent trials (ALGORI
     w  ← w + α_n (δ - ψᵀw) ψ                          advantage fit, α_n = α_n0 / max(E‖ψ‖², ‖ψ‖²)
     θ  ← (1 - α_p λ) θ + α_p w                        actor along the natural gradient, with L2 decay
 
-The two axes form one product policy: ψ = [ψ_pan; ψ_tilt] and ψᵀw sums over both (ALGORITHMS.md §11 #10);
-``joint_axes = false`` gives each axis its own advantage fit instead. TUNING.md §1/§8 measured α_p = 0.1 as
+The two axes form one product policy: ψ = [ψ_pan; ψ_tilt] and ψᵀw sums over both (docs/model.md §11 #10);
+``joint_axes = false`` gives each axis its own advantage fit instead. docs/tuning.md §1, §8 measured α_p = 0.1 as
 the step that learns (1e-3 does not).
 """
 
@@ -28,11 +28,11 @@ from pursuit.control.policy import N_AXES, ActorConfig, init_actor
 
 @dataclass(frozen=True, kw_only=True)
 class NacConfig(Validated):
-    """Step sizes of the natural actor-critic (TUNING.md §8 recommended start)."""
+    """Step sizes of the natural actor-critic (docs/tuning.md §8 recommended start)."""
 
     actor: ActorConfig = field(default_factory=ActorConfig)
     actor_step: float = param(0.03, low=0.0, doc="alpha_p (docs/controller.md: 0.03 for the vanilla rule; the natural "
-                              "rule learnt with 0.1 in TUNING's prototype)")
+                              "rule learnt with 0.1 in the prototype of docs/tuning.md §1)")
     critic_step: float = param(0.05, low=0.0, doc="alpha_v0, divided by max(E|f|^2, |f|^2)")
     advantage_step: float = param(0.01, low=0.0, doc="alpha_n0, divided by max(E|psi|^2, |psi|^2)")
     average_reward_step: float = param(0.01, low=0.0, high=1.0, doc="eta_J")
@@ -89,7 +89,7 @@ def critic_value(state: NacState, features: Tensor) -> Tensor:
 
 
 def _ema(cfg: NacConfig, ema: Tensor, value: Tensor, n: Tensor) -> Tensor:
-    # exact running mean for the first 1/rate samples, then an EMA (TUNING.md §6 item 2: avoids early blow-ups)
+    # exact running mean for the first 1/rate samples, then an EMA (docs/tuning.md §6 item 2: avoids early blow-ups)
     rate = torch.maximum(1.0 / (n + 1).to(value.dtype), torch.full_like(value, cfg.norm_ema_rate))
     return ema + rate * (value - ema)
 

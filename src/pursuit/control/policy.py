@@ -67,7 +67,7 @@ class ActorLayout:
 
 
 def init_actor(cfg: ActorConfig, n_trials: int, gen: torch.Generator, device="cpu") -> Tensor:
-    """Xavier-uniform weights, zero biases, output layers scaled by ``output_init_scale`` (ALGORITHMS.md §6.5).
+    """Xavier-uniform weights, zero biases, output layers scaled by ``output_init_scale`` (docs/model.md §6.5).
 
     Returns:
         theta: (B, 2, n_params) float32.
@@ -130,7 +130,7 @@ def _times_col(w: Tensor, v: Tensor) -> Tensor:
 
 
 def log_prob_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, actions: Tensor) -> Tensor:
-    """Compatible features ψ = ∇_θ log π_k(a_k | s) of each axis, by back-propagation (ALGORITHMS.md §6.4).
+    """Compatible features ψ = ∇_θ log π_k(a_k | s) of each axis, by back-propagation (docs/model.md §6.4).
 
     Args:
         theta: (B, 2, n_params).

@@ -1,6 +1,6 @@
 """GASSOM health diagnostics (encoder layer; used by stage-1 acceptance, stage-2 monitoring and reports).
 
-TUNING.md §0, §9.2, §10: subspace overlap, trace concentration of Σ_n B_n B_nᵀ, per-node orientation, spatial
+docs/tuning.md §0, §9.2, §10: subspace overlap, trace concentration of Σ_n B_n B_nᵀ, per-node orientation, spatial
 frequency and quadrature phase (2-D DFT peak of the 10×10 basis vectors), orientation KL from uniform, live
 nodes, posterior entropy and winner-switch rate. All vectorised over nodes; inputs are torch tensors.
 
@@ -35,7 +35,7 @@ def mean_overlap(bases: Tensor) -> float:
 
 
 def trace_share(bases: Tensor, tops: tuple[int, ...] = (2, 10)) -> dict[int, float]:
-    """Share of trace(Σ_n B_n B_nᵀ) held by its top eigen-directions (TUNING §9.2 "K2", "K10").
+    """Share of trace(Σ_n B_n B_nᵀ) held by its top eigen-directions (docs/tuning.md §9.2, §10 "K2", "K10").
 
     bases (N,D,K) -> {top: share}. An isotropic set gives top/D; a redundant set concentrates."""
     n, d, k = bases.shape
@@ -114,7 +114,7 @@ def switch_rate(winners: Tensor, prev_winners: Tensor) -> float:
 
 
 def scale_report(bases: Tensor, patch_px: int = 10) -> dict[str, float]:
-    """Stage-1 acceptance numbers (TUNING §0, §10.1) for one scale's bases (N,D,K)."""
+    """Stage-1 acceptance numbers (docs/tuning.md §0, §10.1) for one scale's bases (N,D,K)."""
     pk = dft_peaks(bases, patch_px)
     sf = pk["sf"]
     share = trace_share(bases)
@@ -140,7 +140,7 @@ def stage1_report(bases: Tensor, patch_px: int = 10) -> dict[str, dict[str, floa
 
 
 def accepts(report: dict[str, float]) -> dict[str, bool]:
-    """TUNING §0 stage-1 criteria on one :func:`scale_report`."""
+    """docs/tuning.md §0 stage-1 criteria on one :func:`scale_report`."""
     return {
         "overlap<=0.2": report["overlap"] <= 0.2,
         "top2<=0.4": report["top2_share"] <= 0.4,

@@ -1,8 +1,8 @@
 """Encoder outputs: visual features phi_v (Eq. 5-6), the reward (Eq. 11-12) and proprioceptive features phi_p.
 
 phi_v and the reward are pure functions of projections. phi_p needs normalisation statistics, kept as an explicit
-state (running mean/variance with the guards of TUNING §6 item 2), which can also be frozen after a pre-simulation
-(ALGORITHMS §5.2: "computed over the training data set").
+state (running mean/variance with the guards of docs/tuning.md §6 item 2), which can also be frozen after a pre-simulation
+(docs/model.md §5.2: "computed over the training data set").
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pursuit.config import Validated, param
 
 # Layout of phi_p (16): [theta_a (4), dtheta_a (4), ddtheta_a (4), theta_e (2), dtheta_e (2)].
 PROPRIO_DIM = 16
-# Columns of phi_p that form the predictor input u (12): [theta_a, dtheta_a, theta_e, dtheta_e] (ALGORITHMS §4).
+# Columns of phi_p that form the predictor input u (12): [theta_a, dtheta_a, theta_e, dtheta_e] (docs/model.md §4).
 PREDICTOR_INPUT_IDX = tuple(range(0, 8)) + tuple(range(12, 16))
 
 
@@ -51,7 +51,7 @@ def reward(p1: Tensor, p1_prev: Tensor) -> Tensor:
 
 @dataclass(frozen=True, kw_only=True)
 class NormConfig(Validated):
-    """Guarded running z-score (TUNING §6 item 2), used for phi_p (and usable for phi_v)."""
+    """Guarded running z-score (docs/tuning.md §6 item 2), used for phi_p (and usable for phi_v)."""
 
     rate_floor: float = param(1e-3, low=0.0, high=1.0, low_open=True, doc="kappa: rate max(1/n, kappa)")
     warmup: int = param(50, low=0, doc="output 0 for the first n samples (statistics still unreliable)")

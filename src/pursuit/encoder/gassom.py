@@ -1,11 +1,11 @@
 """GASSOM: generative adaptive subspace self-organizing map (encoder layer; used by stage 1 and stage 2).
 
 Chandrapala & Shi (2015), as used by Wijesinghe, Triesch & Shi (2018) Eqs. 2, 4 (projections) and 5 (squared
-lengths). ALGORITHMS.md §3 is the specification; TUNING.md §9.4 adds the per-node step. One GASSOM per scale s;
+lengths). docs/model.md §3 is the specification; docs/tuning.md §9.4 adds the per-node step. One GASSOM per scale s;
 all S scales are held together in one state and processed in one batched call. Every (env b, scale s, patch p)
 is its own HMM chain ("stream"); streams of the same scale share the bases and the transition matrix.
 
-Shapes (STYLE.md letters): B envs, S scales, P patches (streams per env and scale), D input dim, N nodes on a
+Shapes: B envs, S scales, P patches (streams per env and scale), D input dim, N nodes on a
 sqrt(N) x sqrt(N) lattice, K subspace dim (2). Everything is float32 torch; nothing loops over nodes or streams.
 
 Typical use (one iteration)::
@@ -20,9 +20,9 @@ Typical use (one iteration)::
     belief = post
 
 Config fields pick the variants: ``step_rule`` ("patch_sum": Σ over samples, the GASSOM code and the stage-1 fast
-rule with lr/8; "patch_mean": Σ/(B·P), the ALGORITHMS §3.11 stage-2 rule; "per_node": Σ/max(1, Σ_k h_ki) with
-unit-length coefficients, TUNING §9.4 (2)), ``winner`` ("hard": h = G[c]; "soft": h = γ̂ G), ``prior`` ("learned":
-online EM of §3.6; "fixed": the Gaussian-plus-uniform matrix of §3.6; "uniform": no temporal prior at all).
+rule with lr/8; "patch_mean": Σ/(B·P), the first stage-2 rule (docs/model.md §3.12); "per_node": Σ/max(1, Σ_k h_ki) with
+unit-length coefficients, docs/tuning.md §9.4 (2)), ``winner`` ("hard": h = G[c]; "soft": h = γ̂ G), ``prior`` ("learned":
+online EM of docs/model.md §3.6; "fixed": the Gaussian-plus-uniform matrix of §3.6; "uniform": no temporal prior at all).
 The caller owns the beliefs (filter states) and resets them (pass ``None``) when the image stream breaks.
 """
 
@@ -45,14 +45,14 @@ _LOG_TINY = -60.0  # log of the smallest neighbourhood weight kept (see neighbou
 @dataclass(frozen=True, kw_only=True)
 class GassomConfig(Validated):
     """Hyper-parameters of one GASSOM (shared by all scales). Defaults: the stage-1 fast online rule
-    (TUNING.md §2/§10.1: one frame of P streams per update, lr 0.08/8 on the patch sum, τ 5k, fixed A)."""
+    (docs/tuning.md §2, §10.1: one frame of P streams per update, lr 0.08/8 on the patch sum, τ 5k, fixed A)."""
 
     n_nodes: int = param(256, low=1, doc="N, nodes on a square sqrt(N) x sqrt(N) lattice")
     dim: int = param(100, low=2, doc="D, input dimension (100 stage 1, 1024 stage 2)")
     k: int = param(2, low=1, high=8, doc="K, subspace dimension per node")
     sigma_n: float = param(0.2, low=1e-3, high=10.0, doc="σ_N, noise SD off the subspace (emission)")
     sigma_w: float = param(2.0, low=1e-3, high=100.0, doc="σ_W, coefficient SD inside the subspace (emission)")
-    lr0: float = param(0.01, low=0.0, high=10.0, doc="λ_A, initial learning-rate amplitude (§3.5)")
+    lr0: float = param(0.01, low=0.0, high=10.0, doc="λ_A, initial learning-rate amplitude (docs/model.md §3.5)")
     lr_min: float = param(1.25e-5, low=0.0, high=10.0, doc="λ_C, learning-rate floor")
     lr_tau: float = param(5000.0, low=1.0, doc="T_λ, learning-rate decay constant (updates)")
     sigma_h0: float = param(2.0, low=0.0, high=100.0, doc="σ_A, initial neighbourhood SD (lattice units)")
@@ -61,8 +61,8 @@ class GassomConfig(Validated):
     step_rule: Literal["patch_sum", "patch_mean", "per_node"] = param("patch_sum", doc="how sample corrections pool")
     winner: Literal["hard", "soft"] = param("hard", doc="hard: h = G[argmax γ̂] (eq. 2.33); soft: h = γ̂ G (2.34)")
     prior: Literal["learned", "fixed", "uniform"] = param("fixed", doc="transition prior used by the filter")
-    trans_lr: float = param(1e-3, low=0.0, high=1.0, doc="λ_tp, online-EM rate of the transition stats (§3.6)")
-    trans_sigma: float = param(1.25, low=1e-3, high=100.0, doc="σ_Tr of the fixed transition matrix (§3.6)")
+    trans_lr: float = param(1e-3, low=0.0, high=1.0, doc="λ_tp, online-EM rate of the transition stats (docs/model.md §3.6)")
+    trans_sigma: float = param(1.25, low=1e-3, high=100.0, doc="σ_Tr of the fixed transition matrix (docs/model.md §3.6)")
     trans_rho: float = param(0.4, low=0.0, high=1.0, doc="ρ, uniform mixing of the fixed transition matrix")
     trans_init_noise: float = param(5e-4, low=0.0, high=1.0, doc="U(±a)/N noise of the learned A's init (NECO)")
 
@@ -83,8 +83,8 @@ class GassomState:
             view of a contiguous (S,N,K,D) tensor so that every basis vector is contiguous and the GEMMs need
             no copies; any layout is accepted as input (only speed differs).
         log_trans: (S,N,N) float32, log a_ij; row i = previous node, column j = next node (row-stochastic A).
-        trans_stats: (S,N,N) float32, online-EM sufficient statistics (joint two-slice mass; §3.6).
-        step: (S,) int64, updates applied per scale (drives the schedules of §3.5). Per scale because the S
+        trans_stats: (S,N,N) float32, online-EM sufficient statistics (joint two-slice mass; docs/model.md §3.6).
+        step: (S,) int64, updates applied per scale (drives the schedules of docs/model.md §3.5). Per scale because the S
             axis may also hold independent trials (:func:`pursuit.encoder.pathway.stack_trials`), which may skip
             different steps.
     """
@@ -120,7 +120,7 @@ def _lattice_dist2(n_nodes: int, device: str) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def fixed_transition(cfg: GassomConfig, device: str | torch.device = "cpu") -> Tensor:
-    """Fixed transition matrix A (N,N) of ALGORITHMS §3.6 [NECO 2.11]: ρ/N + (1−ρ)·row-normalised Gaussian.
+    """Fixed transition matrix A (N,N) of docs/model.md §3.6 [NECO 2.11]: ρ/N + (1−ρ)·row-normalised Gaussian.
 
     Each row is normalised by its own sum (the MATLAB ``genTransProbG.m`` divides by the middle row's sum)."""
     g = torch.exp(-lattice_dist2(cfg.n_nodes, device) / (2.0 * cfg.trans_sigma**2))
@@ -129,7 +129,7 @@ def fixed_transition(cfg: GassomConfig, device: str | torch.device = "cpu") -> T
 
 
 def orthonormalise(b: Tensor) -> Tensor:
-    """Orthonormalise each node's K columns: (...,D,K) -> (...,D,K), same result as Gram–Schmidt [§3.4].
+    """Orthonormalise each node's K columns: (...,D,K) -> (...,D,K), same result as Gram–Schmidt [docs/model.md §3.4].
 
     Cholesky QR: Q = B·L⁻ᵀ with L Lᵀ = BᵀB. This is Gram–Schmidt's Q (unique for a positive diagonal of R),
     computed with one Gram pass and one K×K-times-rows pass instead of 2K strided passes. Its float32
@@ -167,7 +167,7 @@ def _chol_qr_rows(rows: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def normalise(x: Tensor, eps: float = _EPS) -> Tensor:
-    """Zero-mean, unit-norm along the last axis (ALGORITHMS §2); a blank input stays ≈ 0. (...,D) -> (...,D)."""
+    """Zero-mean, unit-norm along the last axis (docs/model.md §2); a blank input stays ≈ 0. (...,D) -> (...,D)."""
     x = x - x.mean(-1, keepdim=True)
     return x / x.norm(dim=-1, keepdim=True).clamp_min(eps)
 
@@ -175,7 +175,7 @@ def normalise(x: Tensor, eps: float = _EPS) -> Tensor:
 def init_state(
     cfg: GassomConfig, n_scales: int, gen: torch.Generator, device: str | torch.device = "cpu"
 ) -> GassomState:
-    """Random orthonormal bases (N(0,1) columns then Gram–Schmidt, §3.8) and the transition prior of ``cfg``.
+    """Random orthonormal bases (N(0,1) columns then Gram–Schmidt, docs/model.md §3.8) and the transition prior of ``cfg``.
 
     Args:
         cfg: the GASSOM config.
@@ -229,7 +229,7 @@ def energy(proj: Tensor) -> Tensor:
 
 
 def beta(cfg: GassomConfig) -> float:
-    """Effective inverse temperature of the emission, β = 1/(2σ_N²) − 1/(2σ_W²) (ALGORITHMS §3.2).
+    """Effective inverse temperature of the emission, β = 1/(2σ_N²) − 1/(2σ_W²) (docs/model.md §3.2).
 
     log P(x|z_n) = β·q_n + const for every x (the ‖x‖² term is common to all nodes)."""
     return 0.5 / cfg.sigma_n**2 - 0.5 / cfg.sigma_w**2
@@ -246,7 +246,7 @@ def _log_prior(cfg: GassomConfig, state: GassomState, belief: Tensor | None) -> 
 
 
 def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor | None) -> Tensor:  # noqa: A001
-    """One HMM forward (filtering) step per stream, in the log domain [NECO 2.25–2.26; ALGORITHMS §3.3].
+    """One HMM forward (filtering) step per stream, in the log domain [NECO 2.25–2.26; docs/model.md §3.3].
 
     γ̂_n(t) ∝ exp(β q_n(t)) · Σ_m γ̂_m(t−1) a_mn.
 
@@ -267,7 +267,7 @@ def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor
 
 
 def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
-    """Learning rate λ(n) = λ_A e^{−n/T_λ} + λ_C and neighbourhood σ_h(n) = σ_A e^{−n/T_σ} + σ_C (§3.5).
+    """Learning rate λ(n) = λ_A e^{−n/T_λ} + λ_C and neighbourhood σ_h(n) = σ_A e^{−n/T_σ} + σ_C (docs/model.md §3.5).
 
     Tensor arithmetic (no host sync on a GPU). Returns two float32 tensors shaped like ``step`` ((S,) per scale)."""
     n = step.to(torch.float32)
@@ -278,7 +278,7 @@ def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
 
 def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tensor:
     """Per-sample node weights h (B,S,P,N) from posteriors (B,S,P,N) and σ_h (S,): un-normalised lattice Gaussian,
-    1 at the winner (GASSOM code convention, §3.4); hard: h = G[argmax γ̂] (eq. 2.33), soft: h = γ̂ G (eq. 2.34)."""
+    1 at the winner (GASSOM code convention, docs/model.md §3.4); hard: h = G[argmax γ̂] (eq. 2.33), soft: h = γ̂ G (eq. 2.34)."""
     _, idx, d2 = _lattice_dist2(cfg.n_nodes, str(posterior.device))  # one exp per distinct squared distance
     s = posterior.shape[1]
     arg = -d2 / (2.0 * sigma_h.reshape(-1, 1).expand(s, 1) ** 2)  # (S,L)
@@ -293,7 +293,7 @@ def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tens
 
 
 def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Tensor, lr: Tensor) -> Tensor:
-    """B + λ·D before orthonormalisation, with the pooled correction [§3.4; NECO eq. 2.33]
+    """B + λ·D before orthonormalisation, with the pooled correction [docs/model.md §3.4; NECO eq. 2.33]
 
         D_i = Σ_k W_ki (x_k p_kiᵀ − B_i p_ki p_kiᵀ),   W = h/‖p‖ (‖x‖ = 1),
 
@@ -306,7 +306,7 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
     w = hs / ((energy(pc).sqrt_() if k == 2 else pc.norm(dim=-1)) + _EPS)  # (S,BP,N)
     if cfg.step_rule == "patch_mean":
         w = w / (b * p)
-    elif cfg.step_rule == "per_node":  # TUNING §9.4 (2): move each node towards the mean of its own samples
+    elif cfg.step_rule == "per_node":  # docs/tuning.md §9.4 (2): move each node towards the mean of its own samples
         w = w / hs.sum(1, keepdim=True).clamp_min(1.0)
     wc = (lr.reshape(-1, 1, 1) * w)[..., None] * pc  # (S,BP,N,K), λ (S,) folded in
     xs = x.transpose(0, 1).reshape(s, b * p, d)
@@ -322,8 +322,8 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
 def _transition_step(
     cfg: GassomConfig, state: GassomState, prev: Tensor, post: Tensor
 ) -> tuple[Tensor, Tensor]:
-    """Online EM of the transition matrix (ALGORITHMS §3.6):
-    Ξ = A ⊙ (Γ̂(t−1)ᵀ (Γ̂(t) ⊘ Γ̂(t−1)A)) / K, then stats ← (1−λ_tp) stats + λ_tp Ξ and A = rownorm(stats + ε_a). ``post ⊘ prior`` equals E ⊘ c of §3.6.
+    """Online EM of the transition matrix (docs/model.md §3.6):
+    Ξ = A ⊙ (Γ̂(t−1)ᵀ (Γ̂(t) ⊘ Γ̂(t−1)A)) / K, then stats ← (1−λ_tp) stats + λ_tp Ξ and A = rownorm(stats + ε_a). ``post ⊘ prior`` equals E ⊘ c.
 
     Returns (log_trans, trans_stats), each (S,N,N)."""
     b, s, p, n = post.shape
@@ -348,7 +348,7 @@ def update(
     prev_belief: Tensor | None = None,
     scale_mask: Tensor | None = None,
 ) -> GassomState:
-    """One online learning step [NECO eq. 2.33 (hard) / 2.34 (soft), ALGORITHMS §3.4, §3.6, §3.9].
+    """One online learning step [NECO eq. 2.33 (hard) / 2.34 (soft), docs/model.md §3.4, §3.6, §3.9].
 
     B_i ← orth(B_i + λ(n)·D_i) with the winners of ``posterior`` and the lattice neighbourhood, then (prior
     'learned' and ``prev_belief`` given) the online-EM transition update; the step counter advances by one.
@@ -360,7 +360,7 @@ def update(
         proj: (B,S,P,N,K) = project(state, x).
         posterior: (B,S,P,N) = filter(...) for this x.
         prev_belief: (B,S,P,N) the posteriors fed to ``filter`` (γ̂(t−1)); None after a reset, which skips the
-            transition update ("do not update on the first step after a reset", §3.6).
+            transition update ("do not update on the first step after a reset", docs/model.md §3.6).
         scale_mask: (S,) bool, the scales that learn; the others keep their state and step exactly (None = all).
             The update is computed for every scale and the others' results are dropped, so that a scale's
             result never depends on the other scales (trials held along S,

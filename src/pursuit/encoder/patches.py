@@ -1,4 +1,4 @@
-"""Encoder input: foveal windows -> normalised 10x10 patches (ALGORITHMS §1-§2), the first step of the visual pathway.
+"""Encoder input: foveal windows -> normalised 10x10 patches (docs/model.md §1-§2), the first step of the visual pathway.
 
 Patch order is fixed everywhere: patch index ``i = 10*a + b`` for the top-left corner ``(5a, 5b)`` (row ``a``,
 column ``b``), and pixels inside a patch are flattened row-major (``d = 10*row + col``), which is what
@@ -21,7 +21,7 @@ PATCH_DIM = PATCH_PX * PATCH_PX  # 100
 NORM_EPS = 1e-4
 
 def normalise_patches(x: Tensor, eps: float = NORM_EPS) -> Tensor:
-    """Zero-mean, unit-norm rows (ALGORITHMS §2): ``x <- x - mean(x); x <- x / max(||x||, eps)``.
+    """Zero-mean, unit-norm rows (docs/model.md §2): ``x <- x - mean(x); x <- x / max(||x||, eps)``.
 
     Args:
         x: (..., D) float32 raw patches.
@@ -36,7 +36,7 @@ def normalise_patches(x: Tensor, eps: float = NORM_EPS) -> Tensor:
 
 
 def extract_patches(windows: Tensor, eps: float = NORM_EPS) -> Tensor:
-    """Cut each 55x55 window into 100 overlapping 10x10 patches (stride 5) and normalise them (ALGORITHMS §2).
+    """Cut each 55x55 window into 100 overlapping 10x10 patches (stride 5) and normalise them (docs/model.md §2).
 
     Args:
         windows: (B, S, 55, 55) float32 foveal windows (S scales: fine, coarse), any intensity units.

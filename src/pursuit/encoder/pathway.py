@@ -1,10 +1,10 @@
-"""The whole visual pathway of one iteration (ALGORITHMS §0): windows -> patches -> stage 1 (fixed) -> reward ->
-predictor (+update) -> stage 2 (+update) -> phi_v; plus the two Fig. 11 comparison pathways (§7).
+"""The whole visual pathway of one iteration (docs/model.md §0): windows -> patches -> stage 1 (fixed) -> reward ->
+predictor (+update) -> stage 2 (+update) -> phi_v; plus the two Fig. 11 comparison pathways (docs/model.md §7).
 
 ``architecture`` picks the pathway; everything else is shared code:
 * "predictive" (paper): stage 2 sees [p(t); p_hat(t)] (Eq. 3-4).
-* "no_prediction" (Fig. 11C, §7.1): stage 2 sees [p(t); p(t-1)], i.e. a predictor frozen to the identity.
-* "sparse_coding" (Fig. 11D, §7.2): matching pursuit on [x(t-1); x(t)], no stage 2, no predictor.
+* "no_prediction" (Fig. 11C, docs/model.md §7.1): stage 2 sees [p(t); p(t-1)], i.e. a predictor frozen to the identity.
+* "sparse_coding" (Fig. 11D, docs/model.md §7.2): matching pursuit on [x(t-1); x(t)], no stage 2, no predictor.
 The reward (Eq. 11-12) always comes from stage 1, so it is the same for all three pathways.
 
 The proprioceptive normalisation (phi_p and the predictor input u) lives in :mod:`pursuit.encoder.features`;
@@ -47,7 +47,7 @@ class EncoderConfig(Validated):
     )
     patch_eps: float = param(1e-4, low=0.0, low_open=True, doc="norm floor of the patch normalisation")
     stage2_form: Literal["full", "span"] = param(
-        "full", doc="span: stage 2 in the exact span of its input (TUNING §9.1): 198-d without prediction (3-4x "
+        "full", doc="span: stage 2 in the exact span of its input (docs/tuning.md §9.1): 198-d without prediction (3-4x "
         "less work), 611-d with it (1.7x less)"
     )
     predictor: pred.PredictorConfig = param(default_factory=pred.PredictorConfig)
@@ -142,7 +142,7 @@ def _in_map(cfg: EncoderConfig, s1: gs.GassomState) -> tuple[Tensor, Tensor | No
 
     predictive: r = [x(t), p_hat(t) flat] (R = 100 + 2N), A = blockdiag(B1, I); no_prediction: r = [x(t), x(t-1)]
     (R = 200), A = blockdiag(B1, B1), where B1 (S,100,2N) holds the stage-1 bases (p_flat = x·B1, Eq. 2).
-    Span form (TUNING §9.1): r holds two zero-mean patches (or one and p_hat), so r = r·Q·Qᵀ with Q (200,198)
+    Span form (docs/tuning.md §9.1): r holds two zero-mean patches (or one and p_hat), so r = r·Q·Qᵀ with Q (200,198)
     (or (100 + 2N, 99 + 2N)) orthonormal, and the centred map restricted to that span, Qᵀ·A·C = U Σ Vᵀ, is Z-d
     (198, or 611 at N = 256): stage 2 runs exactly on y = r·QUΣ with bases B_1024 = V·B_Z.
     Returns (QUΣ (S,R,Z), V (S,1024,Z)).
@@ -178,7 +178,7 @@ def _stage2_input(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tenso
     if cfg.architecture != "predictive":
         return torch.cat([x, x_prev], dim=-1), st, {}
     fwd = pred.forward(st.predictor, p_prev, u)
-    q = torch.where(keep[:, :, None, None, None], fwd.p_hat, p)  # p_hat = p right after a reset (§4)
+    q = torch.where(keep[:, :, None, None, None], fwd.p_hat, p)  # p_hat = p right after a reset (docs/model.md §4)
     diag = {"pred_gain": pred.prediction_gain(fwd.p_hat, p_prev, p, keep)}  # streams with a real p(t-1) only
     if bool(keep.any()):
         st = replace(st, predictor=pred.update_predictor(cfg.predictor, st.predictor, fwd, p_prev, p, u, keep))
@@ -214,7 +214,7 @@ def _unfold(t: Tensor, n_trials: int) -> Tensor:
 def encode_step(
     cfg: EncoderConfig, state: EncoderState, windows: Tensor, u: Tensor
 ) -> tuple[EncoderOutput, EncoderState]:
-    """One iteration of the visual pathway for B envs (ALGORITHMS §0, Eq. 2-6, 11-12).
+    """One iteration of the visual pathway for B envs (docs/model.md §0, Eq. 2-6, 11-12).
 
     Args:
         cfg: encoder settings.

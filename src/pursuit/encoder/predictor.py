@@ -1,4 +1,4 @@
-"""Proprioceptive prediction module (paper Eq. 3, ALGORITHMS §4): between stage 1 and stage 2 of the visual pathway.
+"""Proprioceptive prediction module (paper Eq. 3, docs/model.md §4): between stage 1 and stage 2 of the visual pathway.
 
 One small network per scale s and stage-1 node n (S x N = 2 x 256 = 512 networks), 12 -> 25 (tanh) -> 4 (linear).
 Its 4 outputs form the 2x2 matrix M_{s,n}(u) that maps the previous projection of every patch onto the predicted
@@ -21,13 +21,13 @@ _IDENTITY_2X2 = (1.0, 0.0, 0.0, 1.0)  # row-major [alpha, beta, gamma, delta] of
 
 @dataclass(frozen=True, kw_only=True)
 class PredictorConfig(Validated):
-    """Settings of the 512 prediction networks (ALGORITHMS §4; step rule from TUNING §9.5, §10.2)."""
+    """Settings of the 512 prediction networks (docs/model.md §4; step rule from docs/tuning.md §9.5, §10.2)."""
 
     n_inputs: int = param(12, low=1, doc="u = normalised [theta_a(4), dtheta_a(4), theta_e(2), dtheta_e(2)]")
     n_hidden: int = param(25, low=1, doc="tanh hidden units per network [paper]")
     step_rule: Literal["per_node", "global", "plain"] = param(
         "per_node",
-        doc="per_node: eta0/(2 mean_i|p_n(t-1)|^2 (1+|h|^2+|u|^2)) (TUNING §10.2, stable); "
+        doc="per_node: eta0/(2 mean_i|p_n(t-1)|^2 (1+|h|^2+|u|^2)) (docs/tuning.md §10.2, stable); "
         "global: eta0/(2 mean|p(t-1)|^2) per scale (diverged with the better stage 1); plain: eta0",
     )
     eta0: float = param(0.3, low=0.0, doc="base SGD step (0.3 for per_node, 0.1 global, 0.05 plain)")
@@ -67,7 +67,7 @@ class PredictorForward(NamedTuple):
 def init_predictor(
     cfg: PredictorConfig, n_scales: int, n_nodes: int, gen: torch.Generator, device: str | torch.device = "cpu"
 ) -> PredictorState:
-    """Fresh networks that predict the identity map (ALGORITHMS §4 initialisation).
+    """Fresh networks that predict the identity map (docs/model.md §4 initialisation).
 
     Args:
         cfg: predictor settings.
@@ -122,7 +122,7 @@ def predict(state: PredictorState, p_prev: Tensor, u: Tensor) -> Tensor:
 
 
 def _step_size(cfg: PredictorConfig, p_prev: Tensor, hidden: Tensor, u: Tensor, w: Tensor) -> Tensor:
-    """Step per network, shape (S, N, 1, 1) broadcastable onto every parameter (TUNING §9.5, §10.2).
+    """Step per network, shape (S, N, 1, 1) broadcastable onto every parameter (docs/tuning.md §9.5, §10.2).
     w (B,S): env weights of the mean per scale; u (B,S,I).
 
     The loss is quadratic in M with curvature 2 mean_i p pᵀ; dividing by its trace (and by the squared norms of the
@@ -199,14 +199,14 @@ def cosine(a: Tensor, b: Tensor, eps: float = 1e-24) -> Tensor:
 
 
 def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | None = None) -> Tensor:
-    """Per-scale gain of the predictor over the identity, cos(p_hat, p) - cos(p(t-1), p) (TUNING §9.5).
+    """Per-scale gain of the predictor over the identity, cos(p_hat, p) - cos(p(t-1), p) (docs/tuning.md §9.5).
 
     Args:
         p_hat, p_prev, p: (B, S, P, N, 2).
         mask: (B, S) bool streams to average over (None = all); a scale with none gives 0.
 
     Returns:
-        (S,) mean over envs, patches and nodes. Compare with a zero-input control (TUNING §10.2).
+        (S,) mean over envs, patches and nodes. Compare with a zero-input control (docs/tuning.md §10.2).
     """
     gain = (cosine(p_hat, p) - cosine(p_prev, p)).mean(dim=(2, 3))  # (B,S)
     if mask is None:

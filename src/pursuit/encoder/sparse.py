@@ -1,4 +1,4 @@
-"""Sparse-coding visual pathway (Fig. 11D, ALGORITHMS §7.2): replaces stage 2 + predictor in the comparison.
+"""Sparse-coding visual pathway (Fig. 11D, docs/model.md §7.2): replaces stage 2 + predictor in the comparison.
 
 Each patch pair [x(t-1); x(t)] (two normalised 10x10 patches, 200-d) is coded by matching pursuit with 10 atoms
 of a 256-atom dictionary per scale, learned online (AEC code ``SparseCoding.m``: D += η mean_i r_i a_iᵀ, then
@@ -18,7 +18,7 @@ from pursuit.config import Validated, param
 
 @dataclass(frozen=True, kw_only=True)
 class SparseConfig(Validated):
-    """Sparse coder settings (AEC code values, ALGORITHMS §7.2)."""
+    """Sparse coder settings (AEC code values, docs/model.md §7.2)."""
 
     n_atoms: int = param(256, low=1, doc="dictionary size per scale (256 keeps phi_v 512-d)")
     n_active: int = param(10, low=1, doc="matching-pursuit steps per patch (Basis_num_used = 10)")
@@ -56,7 +56,7 @@ def patch_pairs(x: Tensor, x_prev: Tensor) -> Tensor:
 
 
 def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
-    """Exact matching pursuit in correlation space with the Gram matrix (ALGORITHMS §7.2).
+    """Exact matching pursuit in correlation space with the Gram matrix (docs/model.md §7.2).
 
     c = Dᵀx; repeat n_active times: j = argmax|c|; a_j += c_j; c -= c_j G[:, j]. An atom may be picked twice.
 

@@ -1,6 +1,6 @@
 """Stage-1 GASSOM pre-training on natural-image patch sequences (encoder layer; run once, offline).
 
-ALGORITHMS.md §3.11 as revised by TUNING.md §10.1: whitened textures (R(f) = f·exp(−(f/f0)⁴), IMAGES.md §4,
+docs/model.md §3.11 (measured in docs/tuning.md §10.1): whitened textures (R(f) = f·exp(−(f/f0)⁴), docs/world.md §7.7,
 then z-scored) at native resolution; a fixational eye-movement model (Gaussian drift ≈ 1.4 px/frame per axis,
 exponential saccades, a new image every ~20 saccades); the fast online rule (one frame of P = 100 patch streams
 per update, λ = 0.08/8 on the patch sum, τ = 5k); two scales cut as in ``senses.fovea`` (fine = central 55×55 of
@@ -33,7 +33,7 @@ SHIPPED = "stage1_bases.pt"
 
 @dataclass(frozen=True, kw_only=True)
 class Stage1Config(Validated):
-    """Pre-training settings (TUNING.md §2, §10.1). Pixel units are image pixels of the native textures."""
+    """Pre-training settings (docs/tuning.md §2, §10.1). Pixel units are image pixels of the native textures."""
 
     gassom: gs.GassomConfig = param(default_factory=gs.GassomConfig, doc="the GASSOM (fast rule defaults)")
     n_updates: int = param(20_000, low=1, doc="updates; one frame (P streams per scale) each")
@@ -43,7 +43,7 @@ class Stage1Config(Validated):
     fixation_frames: float = param(12.0, low=1.0, high=1000.0, doc="mean frames between saccades (exponential)")
     frames_per_image: int = param(240, low=1, doc="frames before switching image (about 20 saccades)")
     rotate: bool = param(True, doc="view each image episode at a random rotation U[0°,360°) (flattens the "
-                                   "photos' horizontal/vertical bias, TUNING §0 orientation criterion)")
+                                   "photos' horizontal/vertical bias, docs/tuning.md §0 orientation criterion)")
     patch_px: int = param(10, low=2, high=55, doc="patch side")
     stride_px: int = param(5, low=1, high=55, doc="patch stride")
 
@@ -65,7 +65,7 @@ def load_images(names: tuple[str, ...] = STAGE1_IMAGES) -> list[np.ndarray]:
 
 def whiten(img: np.ndarray, f0: float = 0.4) -> np.ndarray:
     """Olshausen–Field zero-phase whitening R(f) = f·exp(−(f/f0)⁴) (f in cycles/px), then z-score
-    (IMAGES.md §4).
+    (docs/world.md §7.7).
 
     The image is mirror-padded by half its size first so that the non-periodic borders do not become
     whitened edges. (H,W) float -> (H,W) float32 with mean 0 and SD 1."""
@@ -155,7 +155,7 @@ def pretrain(cfg: Stage1Config, images: list[np.ndarray], seed: int, progress: b
     state = gs.init_state(g, n_scales=2, gen=torch_stream(seed, "encoder.init"))
     t0 = time.perf_counter()
     for chunk in stimulus_chunks(cfg, images, seed):
-        belief = None  # new image: the stream breaks, reset every filter state (§3.3)
+        belief = None  # new image: the stream breaks, reset every filter state (docs/model.md §3.3)
         for x in chunk:
             x = x[None]  # (1,2,P,D)
             proj = gs.project(state, x)

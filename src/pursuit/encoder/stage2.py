@@ -1,8 +1,9 @@
-"""Stage 2 of the visual pathway (paper Eq. 4-5, ALGORITHMS §3.11, TUNING §9.4): an online GASSOM per scale.
+"""Stage 2 of the visual pathway (paper Eq. 4-5, docs/model.md §3.12, docs/tuning.md §9.4): an online GASSOM per scale.
 
 Input per patch: the normalised concatenation over the 256 stage-1 nodes of the actual and predicted projections,
 x2 = normalise([p_1..p_256, p_hat_1..p_hat_256]) in R^1024 (predictive pathway), or of [p(t); p(t-1)] without
-prediction (§7.1). Learning follows the TUNING §9.4 recipe, which replaced the collapsing §3.11 settings:
+prediction (docs/model.md §7.1). Learning follows the docs/tuning.md §9.4 recipe, which replaced the first,
+collapsing settings (docs/model.md §3.12):
 (1) whiten x2 with statistics of a frozen burn-in, (2) per-node normalised step, (3) hard winners with a
 fast-shrinking neighbourhood, (4) σ_N = 0.1. Phases, counted in stage-2 iterations: warm-up (nothing learns,
 e.g. while the predictor settles) -> burn-in (second moments accumulate, no basis change) -> learning.
@@ -27,22 +28,22 @@ from pursuit.encoder import gassom
 
 @dataclass(frozen=True, kw_only=True)
 class Stage2Config(Validated):
-    """Stage-2 GASSOM and its input whitening (TUNING §9.4 recipe; §10.2 for the 1024-d form)."""
+    """Stage-2 GASSOM and its input whitening (docs/tuning.md §9.4 recipe; §10.2 for the 1024-d form)."""
 
     n_nodes: int = param(256, low=1, doc="M, stage-2 nodes per scale (16x16 lattice)")
-    sigma_n: float = param(0.1, low=1e-3, doc="σ_N (β = 50); 0.2 gave near-flat posteriors (TUNING §4)")
+    sigma_n: float = param(0.1, low=1e-3, doc="σ_N (β = 50); 0.2 gave near-flat posteriors (docs/tuning.md §4)")
     sigma_w: float = param(2.0, low=1e-3, doc="σ_W")
-    lr0: float = param(0.04, low=0.0, doc="λ_A: λ starts at λ_A + λ_C = 0.05 (TUNING §9.4 (2))")
-    lr_min: float = param(0.01, low=0.0, doc="λ_C: the 0.01 kept during RL (TUNING §9.4 'RL check')")
+    lr0: float = param(0.04, low=0.0, doc="λ_A: λ starts at λ_A + λ_C = 0.05 (docs/tuning.md §9.4 (2))")
+    lr_min: float = param(0.01, low=0.0, doc="λ_C: the 0.01 kept during RL (docs/tuning.md §9.4 'RL check')")
     lr_tau: float = param(2000.0, low=1.0, doc="T_λ in learning steps")
-    sigma_h0: float = param(2.0, low=0.0, doc="σ_A of σ_h = 2 e^{-n/1000} + 0.3 (TUNING §9.4 (3))")
+    sigma_h0: float = param(2.0, low=0.0, doc="σ_A of σ_h = 2 e^{-n/1000} + 0.3 (docs/tuning.md §9.4 (3))")
     sigma_h_min: float = param(0.3, low=1e-3, doc="σ_C")
     sigma_h_tau: float = param(1000.0, low=1.0, doc="T_σ in learning steps")
     prior: Literal["learned", "fixed", "uniform"] = param("learned", doc="HMM prior; uniform gave the same result")
-    trans_lr: float = param(1e-3, low=0.0, high=1.0, doc="online-EM rate of the transition matrix (§3.6)")
+    trans_lr: float = param(1e-3, low=0.0, high=1.0, doc="online-EM rate of the transition matrix (docs/model.md §3.6)")
     whiten: bool = param(True, doc="whiten the input from the burn-in statistics (without it stage 2 collapsed)")
     whiten_eps: float = param(1e-3, low=0.0, doc="eigenvalue floor, relative to the largest (1e-3 in 1024-d)")
-    warmup_it: int = param(1000, low=0, doc="iterations before the burn-in (predictive pathway only, TUNING §10.2)")
+    warmup_it: int = param(1000, low=0, doc="iterations before the burn-in (predictive pathway only, docs/tuning.md §10.2)")
     burnin_it: int = param(300, low=0, doc="iterations of whitening statistics (3e4 samples at P = 100)")
     belief_reset_it: int = param(500, low=0, doc="reset all HMM beliefs every n iterations (0: only on request)")
     learn: bool = param(True, doc="learn bases/transitions after the burn-in")
@@ -134,7 +135,7 @@ def phase(cfg: Stage2Config, st: Stage2State) -> Literal["warmup", "burnin", "le
 
 
 def whitening_matrix(cov: Tensor, count: Tensor, eps: float) -> Tensor:
-    """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) and counts (S,) (TUNING §9.4 (1));
+    """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) and counts (S,) (docs/tuning.md §9.4 (1));
     float32 (S,D,D). The overall scale of W is irrelevant: the whitened input is re-normalised to unit length.
     """
     c = cov / count.clamp_min(1).to(cov.dtype).reshape(-1, 1, 1)
@@ -157,7 +158,7 @@ def stage2_input(st: Stage2State, r: Tensor) -> Tensor:
 
 
 def prepare_input(st: Stage2State, r: Tensor, whitened: bool, center: bool = True) -> Tensor:
-    """Unit-norm stage-2 input y (B,S,P,D) from the raw input r (B,S,P,R) (TUNING §9.4 (1)).
+    """Unit-norm stage-2 input y (B,S,P,D) from the raw input r (B,S,P,R) (docs/tuning.md §9.4 (1)).
 
     Un-whitened: y = normalise(x2) (zero-mean if ``center``, unit-norm). Whitened: y_w = W·y/|W·y| =
     r·(A·C·W)/|r·(A·C·W)|.
@@ -170,7 +171,7 @@ def prepare_input(st: Stage2State, r: Tensor, whitened: bool, center: bool = Tru
 
 
 def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> Tensor:
-    """Posteriors (B,S,P,M); streams marked fresh use the flat initial distribution (ALGORITHMS §3.3 reset)."""
+    """Posteriors (B,S,P,M); streams marked fresh use the flat initial distribution (docs/model.md §3.3 reset)."""
     post = gassom.filter(gcfg, st.gassom, q, st.belief)
     if bool(st.fresh.any()):
         flat = gassom.filter(gcfg, st.gassom, q, None)
@@ -210,7 +211,7 @@ def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, keep: Tensor) -> Stag
 def stage2_step(
     cfg: Stage2Config, st: Stage2State, r: Tensor, learn_mask: Tensor | None = None,
 ) -> tuple[Stage2Output, Stage2State]:
-    """Encode one frame of every patch stream and learn (Eq. 4; TUNING §9.4).
+    """Encode one frame of every patch stream and learn (Eq. 4; docs/tuning.md §9.4).
 
     Args:
         cfg: stage-2 settings.
@@ -281,7 +282,7 @@ def reset_window(st: Stage2State) -> tuple[Tensor, Stage2State]:
 def mean_overlap(bases: Tensor) -> Tensor:
     """Mean pairwise subspace overlap |B_iᵀB_j|²_F / K over node pairs i != j, per scale: (S,M,D,K) -> (S,).
 
-    0 for orthogonal subspaces, 1 for identical ones; random 2-D pairs in D dims give ~K/D (TUNING §9.2).
+    0 for orthogonal subspaces, 1 for identical ones; random 2-D pairs in D dims give ~K/D (docs/tuning.md §9.2).
     Costs one (MK x D)(D x MK) product per scale, so call it for logging, not every iteration.
     """
     s, m, d, k = bases.shape
@@ -292,7 +293,7 @@ def mean_overlap(bases: Tensor) -> Tensor:
 
 
 def stage2_report(cfg: Stage2Config, st: Stage2State) -> dict[str, Tensor | str]:
-    """Health numbers for logging (TUNING §0 item 2, §6 item 6): overlap (S,), live nodes since the last
+    """Health numbers for logging (docs/tuning.md §0 item 2, §6 item 6): overlap (S,), live nodes since the last
     :func:`reset_window` (S,), the phase and the learning step. The overlap costs a Gram product per scale."""
     return {
         "overlap": mean_overlap(st.gassom.bases), "live": (st.win_counts > 0).sum(-1),

@@ -1,4 +1,4 @@
-"""Experiments layer, frequency response (paper Figs. 8–9; ALGORITHMS §9.3): the hand moves along a sinusoid
+"""Experiments layer, frequency response (paper Figs. 8–9; docs/model.md §9.3): the hand moves along a sinusoid
 of ±6° in pan relative to the eye; the eye's velocity gain and phase come from sine fits at the known frequency.
 
 The arm has no joint that moves the hand purely in pan, so the arm trajectory is solved by damped least squares

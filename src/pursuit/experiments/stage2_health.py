@@ -1,10 +1,10 @@
-"""Experiments, stage-2 health (TUNING §0 item 2, §9.2-9.3): is the stage-2 GASSOM collapsed, dead or alive?
+"""Experiments, stage-2 health (docs/tuning.md §0 item 2, §9.2-9.3): is the stage-2 GASSOM collapsed, dead or alive?
 
 * :func:`stage2_health`: per scale, the mean pairwise subspace overlap of the stage-2 bases (0 orthogonal,
   1 identical; random 2-D subspaces of R^D give ~2/D) from a checkpoint alone.
 * :func:`babble_health`: runs the frozen learner (no learning of any kind, as ``learn/evaluate.py`` tests it) in a
   World for n iterations and counts, per scale, the nodes that win (argmax posterior) at least once, with the mean
-  posterior entropy, the winner-switch rate and how concentrated the wins are. TUNING §9.2 warns that a low
+  posterior entropy, the winner-switch rate and how concentrated the wins are. docs/tuning.md §9.2 warns that a low
   overlap alone is not health, and that "live" nodes can be near-identical copies winning ties at random
   (switch rate 0.5-0.95), hence the extra numbers.
 """

@@ -25,7 +25,7 @@ ARCHITECTURES = ("predictive", "no_prediction", "sparse_coding")
 
 @dataclass(frozen=True, kw_only=True)
 class FrequencyConfig(Validated):
-    """Sinusoidal hand motion in pan relative to the eye (Fig. 8–9; ALGORITHMS §9.3)."""
+    """Sinusoidal hand motion in pan relative to the eye (Fig. 8–9; docs/model.md §9.3)."""
 
     frequencies_hz: tuple[float, ...] = param((0.5, 1.0, 1.5, 2.0), low=0.0, low_open=True, doc="test frequencies")
     amplitude_deg: float = param(6.0, low=0.0, low_open=True, doc="hand swing ± this many degrees in pan")

@@ -1,4 +1,4 @@
-"""Experiments, Fig. 5: tuning of the stage-2 GASSOM to drifting 2-D cosine gratings (ALGORITHMS §9.4, TUNING §9).
+"""Experiments, Fig. 5: tuning of the stage-2 GASSOM to drifting 2-D cosine gratings (docs/model.md §9.4, docs/tuning.md §9).
 
 Protocol (paper, "Learned Visual Representation"): 10x10 px patches of drifting cosine gratings, wavelengths
 3-20 px, velocities -2..2 deg/sample, orientations 0-180°, several phases averaged; the proprioception is fixed at
@@ -40,7 +40,7 @@ SCALES = ("fine", "coarse")
 
 @dataclass(frozen=True, kw_only=True)
 class GratingConfig(Validated):
-    """The stimulus grid (TUNING §9: 12 orientations, v in steps of 0.25 deg/sample, 4 phases)."""
+    """The stimulus grid (docs/tuning.md §9: 12 orientations, v in steps of 0.25 deg/sample, 4 phases)."""
 
     wavelengths_px: tuple[float, ...] = param(tuple(float(w) for w in range(3, 21)), low=2.0,
                                               doc="spatial wavelengths (px of the 10x10 patch)")
@@ -106,7 +106,7 @@ def grating_grid(cfg: GratingConfig) -> dict[str, np.ndarray]:
 
 def grating_pairs(cfg: GratingConfig) -> tuple[Tensor, Tensor]:
     """Normalised frame pairs for both scales: x(t-1), x(t) each (1, S=2, G, 100), the scales differing only in
-    the px/deg conversion of the velocity (ALGORITHMS §2 normalisation, as ``extract_patches`` applies it)."""
+    the px/deg conversion of the velocity (docs/model.md §2 normalisation, as ``extract_patches`` applies it)."""
     g = grating_grid(cfg)
     frames = [grating_frames(torch.from_numpy(g["wavelength_px"]), torch.from_numpy(g["orientation_deg"]),
                              torch.from_numpy(g["velocity_deg"] * ppd), torch.from_numpy(g["phase_rad"]))

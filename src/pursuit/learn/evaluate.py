@@ -1,4 +1,4 @@
-"""Learn layer, evaluation (paper, "Learning the Eye Motor Controller"; ALGORITHMS.md §9.1): tracking RMSE on
+"""Learn layer, evaluation (paper, "Learning the Eye Motor Controller"; docs/model.md §9.1): tracking RMSE on
 fixed test trajectories, with no learning, in three conditions:
 
 * ``vision_proprio``: normal inputs;

@@ -1,6 +1,6 @@
 """Learn layer, the training loop: the robot behaves, and the encoder and the controller co-adapt online.
 
-One iteration (ALGORITHMS.md §0): observe (render + senses) -> normalise proprioception -> encode (stage 1,
+One iteration (docs/model.md §0): observe (render + senses) -> normalise proprioception -> encode (stage 1,
 reward, predictor, stage 2) -> normalise φ_v -> natural actor-critic update for the previous action -> choose
 the next eye acceleration -> the world moves. Read :func:`train` top to bottom.
 """
@@ -49,7 +49,7 @@ class TrainConfig(Validated):
     eval_every_it: int = param(80_000, low=1, doc="evaluation checkpoints at 0 and every n iterations (Fig. 6)")
     resume_every_it: int = param(2_000, low=1, doc="resume checkpoints (atomic) every n iterations")
     log_every_it: int = param(500, low=1, doc="metrics window, iterations")
-    controller_start_it: int = param(3_000, low=0, doc="eye still and no RL before this: stage 2 pre-learns (TUNING §0.2)")
+    controller_start_it: int = param(3_000, low=0, doc="eye still and no RL before this: stage 2 pre-learns (docs/tuning.md §0 item 2)")
     threads: int = param(1, low=1, high=256, doc="torch CPU threads")
     device: Literal["cpu", "cuda", "auto"] = param(
         "cpu", doc="where the learner computes: cpu, cuda, or auto (cuda when torch sees a GPU); the world and the "
@@ -207,7 +207,7 @@ def learner_step(
         learn: update encoder statistics and the controller (False at test time: statistics frozen).
         act: choose actions with the policy (False: the eye is held still with the no-op action).
         greedy: most probable action instead of a sample.
-        visual_off: replace the normalised φ_v by 0, its expected value ("proprioception only", ALGORITHMS §9.1).
+        visual_off: replace the normalised φ_v by 0, its expected value ("proprioception only", docs/model.md §9.1).
     """
     dev = st.has_prev.device
     windows, proprio, reset = windows.to(dev), proprio.to(dev), reset.to(dev)  # one copy per step on a GPU
@@ -331,7 +331,7 @@ def closed_loop_gain(m: dict[str, float], axis: str) -> dict[str, float]:
 
 
 def window_diagnostics(cfg: LearnerConfig, st: LearnerState) -> tuple[list[dict[str, float]], LearnerState]:
-    """Slow stage-2 health numbers, once per metrics window (TUNING §6 item 6): mean pairwise subspace overlap
+    """Slow stage-2 health numbers, once per metrics window (docs/tuning.md §6 item 6): mean pairwise subspace overlap
     and live nodes (won at least once in the window) per scale, one row per trial; the live-node counters
     restart."""
     if st.encoder.stage2 is None:

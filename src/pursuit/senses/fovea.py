@@ -30,7 +30,7 @@ def fine_window(window: np.ndarray) -> np.ndarray:
 def pyramid_reduce(image: np.ndarray) -> np.ndarray:
     """One Gaussian-pyramid reduce step (5-tap binomial blur, then keep every second pixel).
 
-    Edges are reflected, as in the AEC code's ``impyramid(..., 'reduce')`` (ALGORITHMS.md §1); the blur
+    Edges are reflected, as in the AEC code's ``impyramid(..., 'reduce')`` (docs/model.md §1); the blur
     removes the energy above the new Nyquist frequency so the 2x subsampling does not alias.
 
     Args:

@@ -1,4 +1,4 @@
-"""World, procedural textures: exact dead-leaves images (Matheron 1968; Lee, Mumford & Huang 2001; IMAGES.md §3):
+"""World, procedural textures: exact dead-leaves images (Matheron 1968; Lee, Mumford & Huang 2001; docs/world.md §7.5):
 opaque disks with radius pdf ∝ r^-3 and grey levels ~ U(0, 1), drawn front to back until every pixel is covered.
 They have edges, occlusions and a roughly 1/f amplitude spectrum, which Gaussian 1/f noise lacks."""
 

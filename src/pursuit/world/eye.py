@@ -1,11 +1,11 @@
-"""World, eye motor: the paper's Eq. 1 velocity-command model with position control (ALGORITHMS.md §1, §8.4).
+"""World, eye motor: the paper's Eq. 1 velocity-command model with position control (docs/world.md §3; units: docs/model.md §1).
 
     v̂(t+1) = clip(v̂(t) + a(t), ±v_max)          a from the 11-action set, deg/sample²
     θe(t+1) = clip(θe(t) + v̂(t+1), pan ±40°, tilt ±30°)
 
 Axis order is always [pan, tilt]. Angles are in degrees, velocities in deg/sample (one sample = 40 ms).
 At a position limit the component of v̂ that pushes outward is zeroed, so that the command and the measured
-(encoder-difference) velocity agree while the eye is pinned [PROPOSED in ALGORITHMS.md §8.4].
+(encoder-difference) velocity agree while the eye is pinned (this project's choice, docs/world.md §3).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The source is the official ``icub-models`` package (or a user URDF such as pyCub's ``full.urdf``). The trimmed copy
 keeps the kinematic chain root -> right hand, root -> head (and the eye chain), keeps only the right-arm and hand
 visuals, drops all collisions, decimates the meshes with ``fast-simplification`` and writes them as binary STL with
-absolute paths, so pybullet and MuJoCo both load it without ``package://`` resolution (SIMULATOR.md §4.1, §4.2).
+absolute paths, so pybullet and MuJoCo both load it without ``package://`` resolution (docs/world.md §1.2).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class RobotConfig(Validated):
         (-82.0, 22.0, 40.0, 90.0), low=-180.0, high=180.0, doc="home (shoulder pitch, roll, yaw, elbow), deg"
     )
     wrist_deg: tuple[float, float, float] = param(
-        (-60.0, 12.5, -5.0), low=-90.0, high=90.0, doc="fixed wrist (prosup, pitch, yaw), deg (SIMULATOR.md §2)"
+        (-60.0, 12.5, -5.0), low=-90.0, high=90.0, doc="fixed wrist (prosup, pitch, yaw), deg (docs/world.md §1.4)"
     )
     decimation: float = param(2.0, low=1.0, high=100.0, doc="mesh triangle reduction factor (arm+hand ~25k tris)")
     min_triangles: int = param(1200, low=4, doc="meshes at or below this many triangles are not decimated")
@@ -228,7 +228,7 @@ def _copy_visual(vis, link, stem, src, tmp_mesh, final_mesh, cfg) -> int:
 
 
 def _add_right_eye(robot: ET.Element) -> None:
-    """Attach pyCub's two eye joints to ``head`` (SIMULATOR.md §1); ``r_eye`` is the camera (z optical, y down)."""
+    """Attach pyCub's two eye joints to ``head`` (docs/world.md §1.3); ``r_eye`` is the camera (z optical, y down)."""
     for name in ("eyes_tilt_frame", EYE_LINK):
         robot.append(ET.fromstring(f'<link name="{name}">{_TINY_INERTIAL}</link>'))
     robot.append(ET.fromstring(

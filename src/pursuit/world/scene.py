@@ -44,7 +44,7 @@ class PlaneConfig(Validated):
     distance_range_m: tuple[float, float] = param((0.4, 0.8), low=0.05, high=5.0, doc="distance ~ U(low, high) per texture")
     distance_m: float = param(0.0, low=0.0, high=5.0, doc="fixed distance; 0 draws from distance_range_m")
     subtend_deg: tuple[float, float] = param((136.0, 118.0), low=1.0, high=179.0, doc="angular size straight ahead")
-    subtend_at_m: float = param(0.4, low=0.05, high=5.0, doc="distance at which subtend_deg holds (ALGORITHMS.md §11 #20)")
+    subtend_at_m: float = param(0.4, low=0.05, high=5.0, doc="distance at which subtend_deg holds (docs/model.md §11 #20)")
 
     @property
     def size_m(self) -> np.ndarray:

@@ -1,5 +1,5 @@
 """World, curriculum: which session type runs at an iteration, when textures and eyes are reset, and where the
-arm is parked in type-1 sessions (paper, "Training and Testing Environment"; ALGORITHMS.md §8.1).
+arm is parked in type-1 sessions (paper, "Training and Testing Environment"; docs/world.md §9).
 
 Iterations ``it`` count from 0. Sessions are ``session_it`` long and alternate between
 

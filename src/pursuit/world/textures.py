@@ -1,6 +1,6 @@
 """World, textures for the moving plane: a user image folder (e.g. the McGill database), procedural dead leaves,
 and the allow-listed scikit-image photos; plus the pre-filter that keeps nearest-neighbour rendering alias-free
-(paper, "Training and Testing Environment"; IMAGES.md §2, §3, §5).
+(paper, "Training and Testing Environment"; docs/world.md §7).
 
 Every texture is a greyscale float32 array in [0, 1], cropped to the target aspect (3:2) and resized with Pillow's
 Lanczos filter to the target size (default 2142 x 1422, the paper's texture size). Loading is lazy with a small
@@ -30,7 +30,7 @@ from pursuit.world.dead_leaves import dead_leaves, leaf_radii
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm")
-# skimage.data loaders whose files ship in the wheel and are CC0 / public domain (IMAGES.md §1a). Never add a
+# skimage.data loaders whose files ship in the wheel and are CC0 / public domain (docs/world.md §7.2). Never add a
 # pooch-fetched loader here: offline it hangs for seconds and then fails.
 BUNDLED_NAMES = ("grass", "gravel", "brick", "camera", "chelsea", "coffee", "astronaut", "rocket")
 _DEAD_LEAVES_VERSION = 1  # bump when the generator changes, so cached PNGs are not reused

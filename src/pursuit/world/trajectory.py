@@ -1,5 +1,5 @@
 """World, arm motion: Corke's ``mstraj`` (linear segments joined by quintic blends) and the endless babbling
-trajectory of the arm around its home pose (paper, "Training and Testing Environment"; ALGORITHMS.md §8.2-8.3).
+trajectory of the arm around its home pose (paper, "Training and Testing Environment"; docs/world.md §8.1-8.2).
 
 All angles are in degrees, times in seconds; one sample = one iteration = ``dt`` (40 ms).
 Times are handled as integer sample counts so that ``ceil`` is never fooled by float round-off
@@ -65,7 +65,7 @@ class MstrajState:
 
 
 def segment_samples(dq: np.ndarray, n_blend: int, n_acc: int, qd_max: np.ndarray, dt: float) -> int:
-    """Segment duration in samples for a speed-limited move ``dq`` (J,) deg (ALGORITHMS.md §8.3).
+    """Segment duration in samples for a speed-limited move ``dq`` (J,) deg (docs/world.md §8.2).
 
     The slowest axis sets the time (blend + linear time, each a whole number of samples); every segment lasts
     at least two blend times so that it has some linear motion.
@@ -103,7 +103,7 @@ def mstraj(
     qd0: np.ndarray | None = None,
     qdf: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Multi-segment multi-axis trajectory, speed-limited form of RTB ``mstraj`` (ALGORITHMS.md §8.3).
+    """Multi-segment multi-axis trajectory, speed-limited form of RTB ``mstraj`` (docs/world.md §8.2).
 
     With ``t_acc > 0`` the path cuts the corners, so the via points are not reached; the last one is.
 
@@ -135,7 +135,7 @@ def mstraj(
 
 @dataclass(frozen=True, kw_only=True)
 class BabbleConfig(Validated):
-    """Arm motor babbling: uniform via points around the home pose fed to mstraj (ALGORITHMS.md §8.2)."""
+    """Arm motor babbling: uniform via points around the home pose fed to mstraj (docs/world.md §8.1)."""
 
     home_deg: tuple[float, ...] = param((-82.0, 22.0, 40.0, 90.0), doc="home pose: shoulder pitch, roll, yaw, elbow")
     amplitude_deg: float = param(12.0, low=0.0, low_open=True, doc="via points ~ U(home - a, home + a) per joint")

@@ -22,7 +22,7 @@ GREY_WEIGHTS = np.array([0.299, 0.587, 0.114], np.float32)  # ITU-R 601 luma, so
 
 @dataclass(frozen=True, kw_only=True)
 class RenderConfig(Validated):
-    """Camera and lighting of the eye renderer (SIMULATOR.md §4.5 lighting)."""
+    """Camera and lighting of the eye renderer (lighting: docs/world.md §5.4)."""
 
     backend: Literal["auto", "pybullet", "mujoco"] = param("auto", doc="auto = MuJoCo if a GL context works")
     focal_px: float = param(285.6, low=10.0, high=5000.0, doc="focal length, px (paper's 11/22 deg windows)")

@@ -42,7 +42,7 @@ def _quat_wxyz(rot: np.ndarray) -> np.ndarray:
 
 
 def _spec_from_urdf(robot: RobotModel):
-    """MjSpec of the trimmed URDF with visuals kept and fixed links unfused (SIMULATOR.md §4.10)."""
+    """MjSpec of the trimmed URDF with visuals kept and fixed links unfused (docs/world.md §5.3)."""
     mujoco = _mujoco()
     xml = robot.urdf_path.read_text()
     block = (f'<mujoco><compiler discardvisual="false" fusestatic="false" strippath="true" '

@@ -1,8 +1,8 @@
 """World layer, rendering: the pybullet backend (DIRECT client, CPU TinyRenderer, kinematics only).
 
-One physics client per renderer. Joints are set with ``resetJointState`` (never ``stepSimulation``, SIMULATOR.md
-§4.7). The plane is a textured ``GEOM_MESH`` quad with explicit UVs, wound counter-clockwise as the robot sees it
-because TinyRenderer culls back faces (§4.3).
+One physics client per renderer. Joints are set with ``resetJointState`` (never ``stepSimulation``, docs/world.md
+§5.2). The plane is a textured ``GEOM_MESH`` quad with explicit UVs, wound counter-clockwise as the robot sees it
+because TinyRenderer culls back faces (docs/world.md §5.2).
 """
 
 from __future__ import annotations
