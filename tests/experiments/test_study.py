@@ -177,7 +177,8 @@ def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_result
     out = tmp_path / "study"
     proc = subprocess.Popen([sys.executable, "-m", "pursuit.cli", "reproduce", "--out", str(out), "--scale", "smoke",
                              "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as at a terminal
     t0 = time.time()
     while not any(read_status(d).get("iteration", 0) >= 10 for d in out.glob("runs/*")):
         assert proc.poll() is None and time.time() - t0 < 300, "the study ended or stalled before training"

@@ -55,7 +55,14 @@ def _cli(*args):
 def _start_training(run_dir):
     overrides = [a for item in [*SHORT, LONGER] for a in ("--set", item)]
     cmd, env = _cli("train", "--out", str(run_dir), "--quiet", *overrides)
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_interrupt)
+
+
+def _default_interrupt():
+    # a test run in the background (`pytest &`) inherits an ignored SIGINT, which the child would keep ignoring,
+    # as a background job should; a user at a terminal has the default
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_for_first_window(proc, run_dir, timeout_s=240):
