@@ -26,7 +26,8 @@ class RayUnavailable(RuntimeError):
 
 
 class StudyStopped(Exception):
-    """The study stopped on a signal; ``saved`` names the runs whose work is saved to resume from."""
+    """The study stopped on a signal: ``done`` names the jobs that finished, ``interrupted`` those stopped at their
+    last checkpoint (the same command resumes them)."""
 
     def __init__(self, signal_name: str, done: list[str], interrupted: list[str]) -> None:
         self.signal_name, self.done, self.interrupted = signal_name, done, interrupted
