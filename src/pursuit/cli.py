@@ -238,11 +238,11 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
         for it in chosen:
             if 0 in checkpoints and 0 not in results and not args.no_untrained:
                 results[0] = evaluate_checkpoint(checkpoints[0], world, ecfg, modes=modes, progress=_eval_progress(0),
-                                                 conditions=conditions, expected=cfg)
+                                                 conditions=conditions)
             if it not in results:  # the references (oracle, supervised actor) once, at the last checkpoint chosen
                 results[it] = evaluate_checkpoint(checkpoints[it], world, ecfg, modes=modes,
                                                   references=args.references and it == chosen[-1],
-                                                  progress=_eval_progress(it), conditions=conditions, expected=cfg)
+                                                  progress=_eval_progress(it), conditions=conditions)
     finally:
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
@@ -542,11 +542,6 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("OpenGL").setLevel(logging.WARNING)  # "No OpenGL_accelerate module loaded" on every run
     try:
         return args.func(args)
-    except ConfigError as err:  # before the other imports: a config error needs none of them
-        if args.debug:
-            raise
-        print(f"pursuit: configuration error: {err}", file=sys.stderr)
-        return 2
     except Exception as err:
         kind = _expected_kind(err)
         if kind is None or args.debug:
@@ -558,6 +553,8 @@ def main(argv: list[str] | None = None) -> int:
 def _expected_kind(err: BaseException) -> str | None:
     """The kind of an expected failure, also when it is the cause of another (a study run that failed in a
     worker arrives as "study run ... failed" caused by the worker's error); None for anything else (a bug)."""
+    if isinstance(err, ConfigError):  # the common case, without importing the modules that define the others
+        return "configuration error"
     kinds = _expected_errors()
     while err is not None:
         kind = next((name for cls, name in kinds.items() if isinstance(err, cls)), None)

@@ -13,7 +13,7 @@ import torch
 
 from pursuit.cli import main
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pursuit.learn.evaluate import EvalConfig, check_evaluation_checkpoint, evaluate_checkpoint
+from pursuit.learn.evaluate import check_evaluation_checkpoint
 from pursuit.learn.run import PREVIOUS_RESUME_FILE, RESUME_FILE, TIMING_KEYS, list_eval_checkpoints, train
 from pursuit.learn.run_folder import RunFolderBusy, hold_run_folder
 
@@ -150,7 +150,7 @@ def test_another_runs_checkpoint_is_refused_by_resume_and_evaluate(tmp_path, ref
     save_checkpoint(path, {k: v for k, v in data.items() if k not in ("format", "version", "kind", "architecture")},
                     kind="evaluation", architecture=data["architecture"])
     with pytest.raises(CheckpointError, match="differ in seed"):
-        evaluate_checkpoint(path, None, EvalConfig(), expected=short_config("train.iterations=40"))
+        check_evaluation_checkpoint(path, short_config("train.iterations=40"))
     del data["config"]["world"]["render"]["hand_texture"]  # written before that setting existed: its default
     data["config"]["seed"] = short_config().seed
     save_checkpoint(path, {k: v for k, v in data.items() if k not in ("format", "version", "kind", "architecture")},
@@ -163,7 +163,7 @@ def test_another_runs_checkpoint_is_refused_by_resume_and_evaluate(tmp_path, ref
         check_evaluation_checkpoint(path, short_config("train.iterations=40"))
     foreign = list_eval_checkpoints(reference)[240]
     with pytest.raises(CheckpointError, match="differ in train.iterations"):
-        evaluate_checkpoint(foreign, None, EvalConfig(), expected=short_config("train.iterations=40"))
+        check_evaluation_checkpoint(foreign, short_config("train.iterations=40"))
 
 
 def test_a_run_that_cannot_start_leaves_no_folder(tmp_path):

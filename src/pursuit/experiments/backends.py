@@ -7,13 +7,13 @@ from __future__ import annotations
 import logging
 import os
 import signal
-import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from multiprocessing import get_context
 
+from pursuit.learn.stopping import on_stop_signals, training_active
 from pursuit.processes import die_with_parent
 
 log = logging.getLogger(__name__)
@@ -52,13 +52,9 @@ class _Stop:
 def _stop_on_signals() -> Iterator[_Stop]:
     """First SIGINT/SIGTERM: ``on_first`` (stop scheduling, ask the workers to save); second: ``on_second``."""
     stop = _Stop()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
 
-    def handler(signum, frame) -> None:
-        name = signal.Signals(signum).name
-        if stop.signal_name is None:
+    def handle(name: str, n: int) -> None:
+        if n == 1:
             stop.signal_name = name
             log.warning("%s: no new runs start; the running ones write their resume checkpoints and stop (up to "
                         "%.0f s; send it again to stop them at once)", name, STOP_GRACE_S)
@@ -67,19 +63,13 @@ def _stop_on_signals() -> Iterator[_Stop]:
             stop.at_once = True
             stop.on_second()
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with on_stop_signals(handle):
         yield stop
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 def _worker_start() -> None:
     # A worker never outlives the study (SIGTERM when it dies, which makes a training run save and stop), and
     # Ctrl-C in the terminal, which reaches every process in the group, is for the study's process to handle.
-    from pursuit.learn.stopping import training_active
-
     _single_threaded_env()
     die_with_parent(signal.SIGTERM, ignore_interrupt=True, busy=training_active, grace_s=STOP_GRACE_S)
 

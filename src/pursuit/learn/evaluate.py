@@ -180,17 +180,15 @@ def check_evaluation_checkpoint(path: str | Path, expected) -> dict:
 
 def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progress=None,
                         modes: tuple[str, ...] = ("sampled", "greedy"), references: bool = False,
-                        conditions: tuple[str, ...] = CONDITIONS, expected=None) -> dict:
-    """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`).
-
-    ``expected`` (a RunConfig) is the config of the run folder the checkpoint sits in: the checkpoint must have
-    been written with it (the same checks as ``train --resume``), or :class:`CheckpointError` names what differs.
+                        conditions: tuple[str, ...] = CONDITIONS) -> dict:
+    """Load an evaluation checkpoint and evaluate it (see :func:`evaluate_learner`). Whether it belongs to its run
+    folder is :func:`check_evaluation_checkpoint`'s question (``pursuit evaluate`` asks it before the world's set-up).
     """
     from pursuit.config import from_dict
     from pursuit.learn.run import load_learner_state
     from pursuit.settings import RunConfig
 
-    data = load_checkpoint(path, kind="evaluation") if expected is None else check_evaluation_checkpoint(path, expected)
+    data = load_checkpoint(path, kind="evaluation")
     cfg = from_dict(RunConfig, data["config"])
     learner = load_learner_state(data["learner"])
     return {"iteration": int(data["iteration"]),

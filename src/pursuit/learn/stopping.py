@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,33 +50,23 @@ def training_active() -> bool:
 
 
 @contextmanager
-def stop_on_signals() -> Iterator[StopFlag]:
-    """While inside: the first SIGINT/SIGTERM sets the yielded flag, a second raises ``KeyboardInterrupt``.
-    Outside the main thread (where Python cannot install handlers) the flag is never set; an ignored signal stays
-    ignored."""
-    global _active
-    flag = StopFlag()
-    _active += 1
-    try:
-        if threading.current_thread() is not threading.main_thread():
-            yield flag
-        else:
-            with _handlers(flag):
-                yield flag
-    finally:
-        _active -= 1
+def on_stop_signals(handle: Callable[[str, int], None]) -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM call ``handle(signal_name, n)``, n = 1 for the first signal, 2 for the next.
 
+    Outside the main thread (where Python cannot install handlers) nothing is installed. A signal this process
+    ignores stays ignored: a study's worker ignores Ctrl-C because its parent handles it, and so does a job started
+    in the background.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    count = 0
 
-@contextmanager
-def _handlers(flag: StopFlag) -> Iterator[None]:
     def handler(signum, frame) -> None:
-        if flag.requested is not None:
-            raise KeyboardInterrupt(f"second stop signal ({signal.Signals(signum).name})")
-        flag.requested = signal.Signals(signum).name
-        log.warning("%s: the run stops at the end of this metrics window, after writing its resume checkpoint "
-                    "(send it again to stop at once)", flag.requested)
+        nonlocal count
+        count += 1
+        handle(signal.Signals(signum).name, count)
 
-    # a process told to ignore Ctrl-C (a study's worker: its parent handles it) keeps ignoring it
     handled = [s for s in STOP_SIGNALS if signal.getsignal(s) is not signal.SIG_IGN]
     previous = {s: signal.signal(s, handler) for s in handled}
     try:
@@ -86,4 +76,25 @@ def _handlers(flag: StopFlag) -> Iterator[None]:
             signal.signal(s, h)
 
 
-__all__ = ["STOP_SIGNALS", "StopFlag", "TrainingStopped", "stop_on_signals", "training_active"]
+@contextmanager
+def stop_on_signals() -> Iterator[StopFlag]:
+    """While inside: the first SIGINT/SIGTERM sets the yielded flag, a second raises ``KeyboardInterrupt``."""
+    global _active
+    flag = StopFlag()
+
+    def handle(name: str, n: int) -> None:
+        if n > 1:
+            raise KeyboardInterrupt(f"second stop signal ({name})")
+        flag.requested = name
+        log.warning("%s: the run stops at the end of this metrics window, after writing its resume checkpoint "
+                    "(send it again to stop at once)", name)
+
+    _active += 1
+    try:
+        with on_stop_signals(handle):
+            yield flag
+    finally:
+        _active -= 1
+
+
+__all__ = ["STOP_SIGNALS", "StopFlag", "TrainingStopped", "on_stop_signals", "stop_on_signals", "training_active"]

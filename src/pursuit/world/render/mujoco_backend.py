@@ -84,6 +84,7 @@ class MujocoRenderer(SceneRenderer):
         self.gl.make_current()
         self._plane = [np.asarray(x, np.float64) for x in self.DEFAULT_PLANE]
         self._tex = np.full((8, 8), 128, np.uint8)
+        self._hand_tile: np.ndarray | None = None  # (512, 512) grey in [0, 1], made on first use
         self.ctx = None
         self._compile()
 
@@ -154,9 +155,11 @@ class MujocoRenderer(SceneRenderer):
         each triangle takes (u, v) from the two world-scale coordinates of the plane it faces most (box mapping).
         """
         mj = self.mj
-        lo, hi = (r * HAND_TILE_PX / (HAND_TILE_M * 1e3) for r in self.cfg.hand_texture_radii_mm)  # mm -> texels
-        leaves = dead_leaves(np.random.default_rng(HAND_TEXTURE_SEED), HAND_TILE_PX, HAND_TILE_PX, lo, hi)
-        grey = HAND_GREY_RANGE[0] + (HAND_GREY_RANGE[1] - HAND_GREY_RANGE[0]) * leaves
+        if self._hand_tile is None:  # made once: the model is recompiled whenever the plane's texture shape changes
+            lo, hi = (r * HAND_TILE_PX / (HAND_TILE_M * 1e3) for r in self.cfg.hand_texture_radii_mm)  # mm -> texels
+            leaves = dead_leaves(np.random.default_rng(HAND_TEXTURE_SEED), HAND_TILE_PX, HAND_TILE_PX, lo, hi)
+            self._hand_tile = HAND_GREY_RANGE[0] + (HAND_GREY_RANGE[1] - HAND_GREY_RANGE[0]) * leaves
+        grey = self._hand_tile
         tex = spec.add_texture(name="hand_tex", type=mj.mjtTexture.mjTEXTURE_2D, width=HAND_TILE_PX,
                                height=HAND_TILE_PX, nchannel=3)
         tex.data = np.repeat((grey * 255 + 0.5).astype(np.uint8)[:, :, None], 3, 2).tobytes()
