@@ -62,6 +62,39 @@ def test_visual_off_gives_constant_visual_input():
     assert torch.equal(outs[0], outs[1])  # different images, identical policy: vision is removed
 
 
+def test_visual_dropout_blinds_the_actor_only_while_training(monkeypatch):
+    """Rate 1: every training step's actor sees φ̃_v = 0, as in the proprioception-only test, while the critic keeps
+    φ̃_v; at test time (learn=False) nothing is dropped, and rate 0 draws nothing from the policy stream."""
+    from dataclasses import replace
+
+    import pursuit.learn.loop as loop
+
+    lcfg = short_config().learner
+    seen = []
+    real = loop.actor_forward
+    monkeypatch.setattr(loop.feat, "normalise", lambda vcfg, norm, phi_v: torch.ones_like(phi_v))  # past warm-up
+    monkeypatch.setattr(loop, "actor_forward", lambda acfg, theta, v, p: seen.append(v) or real(acfg, theta, v, p))
+    proprio, reset = torch.zeros(1, 16), torch.tensor([False])
+    windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(1))
+
+    def step(rate, **kw):
+        seen.clear()
+        _, new = learner_step(replace(lcfg, controller=replace(lcfg.controller, visual_dropout=rate)),
+                              init_learner(lcfg, 0), windows, proprio, reset, **kw)
+        return seen[0], new
+
+    sighted, sighted_state = step(0.0)
+    assert sighted.abs().sum() > 0
+    blind, blind_state = step(1.0)
+    assert not blind.any()
+    assert torch.equal(blind_state.features_prev, sighted_state.features_prev)  # the critic's φ̃_v is kept
+    assert torch.equal(step(1.0, learn=False)[0], sighted)  # never at test time
+    ref = init_learner(lcfg, 0).policy_gens[0]
+    torch.rand((1, 2), generator=ref, dtype=torch.float32)  # the default draws only the action's uniforms
+    assert torch.equal(sighted_state.policy_gens[0].get_state(), ref.get_state())
+    assert not torch.equal(step(0.5)[1].policy_gens[0].get_state(), ref.get_state())
+
+
 def test_evaluate_command(tmp_path, capsys):
     run = tmp_path / "run"
     train(run, short_config("train.iterations=40", "train.eval_every_it=20"), progress=False)

@@ -50,6 +50,9 @@ class NacConfig(Validated):
                                  "(times alpha_p) at each state it acts in; 0 is the paper's NAC")
     entropy_half_life: float = param(25_000.0, low=0.0, doc="the bonus halves every this many actor updates (0: constant), "
                                      "so the policy explores early and sharpens late")
+    visual_dropout: float = param(0.0, low=0.0, high=1.0, doc="probability per training step that the actor acts on "
+                                  "phi_v := 0, its expected value, as in the proprioception-only test (the critic "
+                                  "still sees phi_v): trains the proprioceptive pathway to act alone; 0 is the paper's")
 
 
 @dataclass

@@ -117,7 +117,8 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
                      modes: tuple[str, ...] = ("sampled", "greedy"), progress=None, references: bool = False,
                      conditions: tuple[str, ...] = CONDITIONS) -> dict:
     """RMSE per condition and action-selection mode, mean and per trajectory; with ``references`` also the oracle
-    and the supervised actor (V+P, both modes) on the same trajectories (:mod:`pursuit.learn.references`)."""
+    and the supervised actors (V+P, and proprioception alone; both modes) on the same trajectories
+    (:mod:`pursuit.learn.references`)."""
     frozen = frozen_learner_config(cfg)
     cases = test_cases(ecfg, world)
     out: dict = {}
@@ -146,15 +147,17 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
     train_cases = test_cases(replace(ecfg, n_trajectories=scfg.n_trajectories, length_it=scfg.length_it,
                                      test_seed=scfg.seed), world)
     data = record(world, frozen, learner, train_cases, scfg.explore, scfg.seed)
-    theta, fit = fit_supervised_actor(frozen.controller.actor, data, scfg)
-    supervised = with_actor(learner, theta)
-    out["supervised_fit"] = fit
-    for mode in modes:
-        rmses = [run_case(world, frozen, supervised, c, "vision_proprio", mode == "greedy", ecfg.test_seed + i)["rmse"]
-                 for i, c in enumerate(cases)]
-        out[f"supervised/{mode}"] = _summary(rmses)
-        if progress:
-            progress(f"supervised/{mode}", out[f"supervised/{mode}"])
+    # the same fit on the same samples with φ̃_v := 0 is the limit of proprioception alone for this actor
+    blind = replace(data, phi_v=torch.zeros_like(data.phi_v))
+    for name, samples, condition in (("supervised", data, "vision_proprio"), ("supervised_proprio", blind, "proprio")):
+        theta, out[f"{name}_fit"] = fit_supervised_actor(frozen.controller.actor, samples, scfg)
+        supervised = with_actor(learner, theta)
+        for mode in modes:
+            rmses = [run_case(world, frozen, supervised, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
+                     for i, c in enumerate(cases)]
+            out[f"{name}/{mode}"] = _summary(rmses)
+            if progress:
+                progress(f"{name}/{mode}", out[f"{name}/{mode}"])
     return out
 
 

@@ -223,7 +223,7 @@ def learner_step(
     allowed = st.has_prev & enc.valid
     if learn and bool(allowed.any()):
         nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed)
-    fwd = actor_forward(cfg.controller.actor, nac.theta, phi_v, phi_p)
+    fwd = actor_forward(cfg.controller.actor, nac.theta, _actor_visual_input(cfg, st, phi_v, learn and act), phi_p)
     if act:  # each trial draws from its own (CPU) stream, so a trial's actions do not depend on the others
         probs = fwd.probs.cpu()
         actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
@@ -243,6 +243,17 @@ def learner_step(
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
                         {**enc.diagnostics, **diag, **controller_diag})
     return decision, new
+
+
+def _actor_visual_input(cfg: LearnerConfig, st: LearnerState, phi_v: Tensor, training: bool) -> Tensor:
+    """φ̃_v as the actor sees it (B, n_visual): while training, each trial's is replaced by 0 with probability
+    ``controller.visual_dropout`` (its expected value, as in the proprioception-only test), drawn from the
+    trial's policy stream so that a run stays reproducible and its default (0) draws nothing."""
+    rate = cfg.controller.visual_dropout
+    if not training or rate == 0:
+        return phi_v
+    blind = torch.cat([torch.rand(1, generator=gen) < rate for gen in st.policy_gens]).to(phi_v.device)
+    return torch.where(blind[:, None], torch.zeros_like(phi_v), phi_v)
 
 
 def check_finite(cfg: TrainConfig, st: LearnerState, decision: Decision) -> str | None:

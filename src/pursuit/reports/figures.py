@@ -232,7 +232,9 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         still = _mean_sem(np.concatenate([r.tracking[iterations[-1]]["still_eye"][:n_same] for r in rs]))
         numbers[f"{arch}/still_eye"], numbers[f"{arch}/still_eye_sem"] = still
         ax.axhline(still[0], color="0.5", ls="--", lw=1, label="eye held still")
-        for key, label, style in (("supervised", "supervised actor (same features)", ":"), ("oracle", "oracle", "-.")):
+        for key, label, style in (("supervised", "supervised actor (same features)", ":"),
+                                  ("supervised_proprio", "supervised actor, proprioception alone", (0, (1, 3))),
+                                  ("oracle", "oracle", "-.")):
             if all(key in t for t in last):  # reachability references, at the final checkpoint
                 ref = _mean_sem(np.concatenate([t[key][:n_same] for t in last]))
                 numbers[f"{arch}/{key}"] = ref[0]
