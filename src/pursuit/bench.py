@@ -151,7 +151,7 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
 
     from pursuit.config import apply_overrides
     from pursuit.learn.run import train_trials
-    from pursuit.settings import RunConfig
+    from pursuit.learn.run_config import RunConfig
 
     window, skip = 10, 2
     iterations = window * (skip + max(1, -(-n_steps // window)))

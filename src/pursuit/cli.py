@@ -39,7 +39,7 @@ def _import_pybullet_quietly() -> None:
 def cmd_config(args) -> int:
     """Print every setting with its default, range and meaning, or the resolved config as TOML."""
     from pursuit.config import describe, to_dict
-    from pursuit.settings import RunConfig, resolve_config
+    from pursuit.learn.run_config import RunConfig, resolve_config
 
     if args.list:
         print("\n".join(describe(RunConfig)))
@@ -51,8 +51,8 @@ def cmd_config(args) -> int:
 
 
 def cmd_render(args) -> int:
+    from pursuit.learn.run_config import resolve_config
     from pursuit.reports.views import render_views
-    from pursuit.settings import resolve_config
 
     _import_pybullet_quietly()
     world_cfg = resolve_config(args.config, args.overrides).world  # preview any setting before a long run
@@ -138,7 +138,7 @@ def _train_targets(args) -> tuple[list[Path], list | None]:
     """The run folders and configs (None when resuming: each folder's own) that ``train`` was asked for."""
     from dataclasses import replace
 
-    from pursuit.settings import resolve_config
+    from pursuit.learn.run_config import resolve_config
 
     if args.resume:
         if args.config or args.overrides or args.architecture or args.seed is not None or args.iterations or args.seeds:
@@ -195,8 +195,8 @@ def cmd_evaluate(args) -> int:
     from contextlib import nullcontext
 
     from pursuit.learn.run import list_eval_checkpoints
+    from pursuit.learn.run_config import resolve_config
     from pursuit.learn.run_folder import hold_run_folder
-    from pursuit.settings import resolve_config
 
     run = Path(args.run)
     checkpoints = list_eval_checkpoints(run)
@@ -300,9 +300,13 @@ def cmd_diagnose(args) -> int:
 
 
 def cmd_pretrain(args) -> int:
-    from pursuit.encoder.stage1 import pretrain_main
+    from pursuit.encoder.stage1 import load_bases, pretrain_main
 
-    meta = pretrain_main(args.out, plot=args.plot, seed=args.seed, n_updates=args.updates)
+    meta = pretrain_main(args.out, seed=args.seed, n_updates=args.updates)
+    if args.plot:
+        from pursuit.reports.bases import plot_bases
+
+        plot_bases(load_bases(args.out)[0], Path(args.out).with_suffix(".png"))
     print(json.dumps(meta["report"], indent=2) if args.json else f"stage-1 bases written to {args.out}: "
           + ", ".join(f"{scale}: " + ", ".join(f"{k} {v:.3g}" for k, v in rep.items() if isinstance(v, float))
                       for scale, rep in meta["report"].items()))
@@ -313,8 +317,8 @@ def cmd_reproduce(args) -> int:
     import shlex
 
     from pursuit.experiments.backends import StudyStopped
-    from pursuit.experiments.reproduce import reproduce
     from pursuit.experiments.study import study_config
+    from pursuit.reproduce import reproduce
 
     _import_pybullet_quietly()
     study = study_config(args.scale, args.overrides)

@@ -9,7 +9,7 @@ import torch
 from pursuit.encoder import gassom as gs
 from pursuit.experiments.stage2_health import babble_health, format_health, stage2_health
 from pursuit.learn.loop import init_learner
-from pursuit.settings import RunConfig
+from pursuit.learn.run_config import RunConfig
 from pursuit.world.scene import World, WorldConfig
 from pursuit.world.schedule import ScheduleConfig
 from pursuit.world.textures import TextureConfig

@@ -14,7 +14,7 @@ from pursuit.encoder import pathway
 from pursuit.encoder import predictor as pred
 from pursuit.encoder.patches import normalise_patches
 from pursuit.experiments import tuning as tu
-from pursuit.settings import RunConfig
+from pursuit.learn.run_config import RunConfig
 
 SMALL_GRID = tu.GratingConfig(wavelengths_px=(5.0, 8.0, 12.0, 16.0), v_max_deg=1.0, v_step_deg=0.5,
                               n_orientations=6, n_phases=4, chunk=200)

@@ -9,10 +9,10 @@ import torch
 
 from pursuit.cli import main
 from pursuit.config import ConfigError
-from pursuit.experiments.reproduce import prepare_study, reproduce
 from pursuit.experiments.study import config_hash, grid, study_config
 from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.reports.figures import FIGURES
+from pursuit.reproduce import prepare_study, reproduce
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +113,8 @@ def test_analyse_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
 
 def test_a_run_killed_mid_training_resumes_to_the_same_results(smoke_study, tmp_path):
     from pursuit.config import to_dict
-    from pursuit.experiments.study import run_folder, run_pipeline
+    from pursuit.experiments.pipeline import run_pipeline
+    from pursuit.experiments.study import run_folder
     from pursuit.learn.run import train
 
     study = study_config("smoke")
@@ -202,8 +203,8 @@ def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_result
 def test_study_progress_gives_an_eta_from_measured_rates_and_the_report_path(tmp_path):
     import io
 
-    from pursuit.experiments.reproduce import Progress
     from pursuit.experiments.study import write_status
+    from pursuit.reproduce import Progress
 
     dirs = {name: tmp_path / name for name in ("a", "b", "c")}
     for d in dirs.values():

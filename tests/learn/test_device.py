@@ -5,7 +5,7 @@ import torch
 
 from pursuit.config import ConfigError, apply_overrides
 from pursuit.learn.loop import init_learner, learner_step, resolve_device, to_device
-from pursuit.settings import RunConfig
+from pursuit.learn.run_config import RunConfig
 
 HAS_CUDA = torch.cuda.is_available()
 

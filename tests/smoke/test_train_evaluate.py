@@ -10,7 +10,7 @@ import torch
 from pursuit.config import ConfigError, apply_overrides
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pursuit.learn.run import RESUME_FILE, TIMING_KEYS, list_eval_checkpoints, train, train_trials
-from pursuit.settings import RunConfig
+from pursuit.learn.run_config import RunConfig
 
 SHORT = [
     "world.schedule.session_it=60", "world.schedule.reset_it=30",

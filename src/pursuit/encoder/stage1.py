@@ -202,9 +202,9 @@ def load_shipped_bases() -> gs.GassomState:
         return load_bases(path)[0]
 
 
-def pretrain_main(out_path: str | Path, plot: bool = False, seed: int = 0, n_updates: int = 20_000) -> dict:
-    """``pursuit pretrain --out FILE [--plot]``: pre-train, score (diagnostics.stage1_report), save, and
-    optionally write FILE's stem + ``.png``/``.pdf`` figures. Returns the metadata written."""
+def pretrain_main(out_path: str | Path, seed: int = 0, n_updates: int = 20_000) -> dict:
+    """``pursuit pretrain --out FILE``: pre-train, score (diagnostics.stage1_report) and save. Returns the
+    metadata written (``pursuit pretrain --plot`` then draws the saved bases, ``pursuit.reports.bases``)."""
     from pursuit.encoder import diagnostics
 
     torch.set_num_threads(1)
@@ -222,10 +222,6 @@ def pretrain_main(out_path: str | Path, plot: bool = False, seed: int = 0, n_upd
         "report": report,
     }
     save_bases(state, out_path, meta)
-    if plot:
-        from pursuit.reports.bases import plot_bases
-
-        plot_bases(state, Path(out_path).with_suffix(".png"))
     return meta
 
 

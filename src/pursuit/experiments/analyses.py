@@ -27,8 +27,8 @@ from pursuit.learn.evaluate import (
     test_cases,
 )
 from pursuit.learn.run import list_eval_checkpoints, load_learner_state
+from pursuit.learn.run_config import RunConfig
 from pursuit.rng import numpy_stream
-from pursuit.settings import RunConfig
 from pursuit.world.robot import WRIST_LIMITS_DEG
 from pursuit.world.scene import World
 

@@ -129,7 +129,7 @@ def analyse_checkpoint(path: str, out_dir: str, n_it: int = 1000, act: bool = Fa
     from pursuit.experiments import tuning
     from pursuit.learn.checkpoint import load_checkpoint
     from pursuit.learn.run import load_learner_state
-    from pursuit.settings import RunConfig
+    from pursuit.learn.run_config import RunConfig
     from pursuit.world.scene import World
 
     out = Path(out_dir)

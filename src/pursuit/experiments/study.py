@@ -1,10 +1,7 @@
 """Experiments layer, the study: the grid of training runs behind the paper's figures (three architectures of
 Fig. 11 × independent training trials), each run cached in a folder named by a hash of its resolved config, and
-the per-run analyses that the figures read.
-
-A run's pipeline (:func:`run_pipeline`) is: train (or resume a killed run, or skip a finished one), then each
-analysis of :mod:`pursuit.experiments.analyses` that has no artifact yet. Every step is idempotent, so an
-interrupted study continues where it stopped and a finished one costs nothing to re-run.
+the settings of the per-run analyses that the figures read. What a study's worker does with one run is
+:mod:`pursuit.experiments.pipeline`.
 """
 
 from __future__ import annotations
@@ -17,7 +14,7 @@ from pathlib import Path
 from pursuit.config import ConfigError, Validated, apply_overrides, param, to_dict
 from pursuit.experiments.tuning import GratingConfig
 from pursuit.learn.evaluate import EvalConfig
-from pursuit.settings import RunConfig
+from pursuit.learn.run_config import RunConfig
 from pursuit.world.scene import ON_HAND_RADIUS_M
 
 ARCHITECTURES = ("predictive", "no_prediction", "sparse_coding")
@@ -170,60 +167,3 @@ def read_status(run_dir: Path) -> dict:
         return json.loads((run_dir / "status.json").read_text())
     except (OSError, ValueError):
         return {}
-
-
-def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
-    """Train runs together in one process (``trials_per_process``; one run alone is the ordinary case), each
-    resuming where it stopped; finished runs are left alone, and runs that cannot continue together (other
-    resume points, or a folder not yet created beside one that was) go in separate batches. Top-level and fed
-    plain dicts, like :func:`run_pipeline`."""
-    import logging
-    import os
-
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from pursuit.config import from_dict
-    from pursuit.learn.run import has_resume, list_eval_checkpoints, load_resume, train_trials
-
-    logging.basicConfig(level=logging.WARNING)
-    batches: dict[tuple[int, bool], list[tuple[Path, RunConfig]]] = {}
-    for d, c in zip(run_dirs, run_cfgs, strict=True):
-        path, cfg = Path(d), from_dict(RunConfig, c)
-        if cfg.train.iterations in list_eval_checkpoints(path):
-            continue
-        start = int(load_resume(path, cfg)["iteration"]) if has_resume(path) else 0
-        batches.setdefault((start, (path / "config.toml").exists()), []).append((path, cfg))
-    for (_, resume), members in sorted(batches.items()):
-        paths = [m[0] for m in members]
-        total = members[0][1].train.iterations
-        for p in paths:
-            p.mkdir(parents=True, exist_ok=True)
-            write_status(p, "train")
-
-        def on_window(it: int, paths=paths, total=total) -> None:
-            for p in paths:
-                write_status(p, "train", iteration=it, of=total)
-
-        train_trials(paths, None if resume else [m[1] for m in members], resume=resume, progress=False,
-                     on_window=on_window)
-    for d in run_dirs:
-        write_status(Path(d), "trained")
-    return {}
-
-
-def run_pipeline(run_dir: str, run_cfg: dict, study_cfg: dict, train_only: bool = False) -> dict:
-    """Train one run (resuming or skipping as needed), then compute its missing analyses. Top-level and fed
-    plain dicts so that process pools and Ray can ship it. Returns the run's analysis summary."""
-    import torch
-
-    from pursuit.config import from_dict
-    from pursuit.experiments import analyses
-
-    train_group([run_dir], [run_cfg])
-    if train_only:
-        return {}
-    study = from_dict(StudyConfig, study_cfg)
-    torch.set_num_threads(from_dict(RunConfig, run_cfg).train.threads)
-    path = Path(run_dir)
-    summary = analyses.analyse_run(path, study, on_stage=lambda name: write_status(path, name))
-    write_status(path, "done")
-    return summary

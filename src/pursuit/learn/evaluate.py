@@ -189,7 +189,7 @@ def evaluate_checkpoint(path: str | Path, world: World, ecfg: EvalConfig, progre
     """
     from pursuit.config import from_dict
     from pursuit.learn.run import load_learner_state
-    from pursuit.settings import RunConfig
+    from pursuit.learn.run_config import RunConfig
 
     data = load_checkpoint(path, kind="evaluation")
     cfg = from_dict(RunConfig, data["config"])

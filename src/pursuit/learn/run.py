@@ -39,9 +39,9 @@ from pursuit.learn.loop import (
     window_row,
 )
 from pursuit.learn.metrics import MetricsSink, MetricWindow
+from pursuit.learn.run_config import RunConfig
 from pursuit.learn.run_folder import hold_run_folders, remove_orphan_temporaries, removed_on_failure
 from pursuit.learn.stopping import StopFlag, TrainingStopped, stop_on_signals
-from pursuit.settings import RunConfig
 from pursuit.world.scene import World
 
 log = logging.getLogger(__name__)

@@ -1,5 +1,5 @@
-"""Experiments layer, the whole study in one call: train the grid, analyse every run, draw every figure and
-write the report (``pursuit reproduce``).
+"""The whole study in one call, above the experiments and the reports it composes: train the grid, analyse every
+run, draw every figure and write the report (``pursuit reproduce``).
 
 Layout of ``out``::
 
@@ -18,7 +18,9 @@ from pathlib import Path
 
 from pursuit.config import ConfigError, differing_keys, load_toml, save_toml, to_dict
 from pursuit.experiments import backends
-from pursuit.experiments.study import StudyConfig, grid, read_status, run_folder, run_pipeline, train_group
+from pursuit.experiments.pipeline import run_pipeline, train_group
+from pursuit.experiments.study import StudyConfig, grid, read_status, run_folder
+from pursuit.reports.study_report import write_report
 
 
 def prepare_study(out: str | Path, study: StudyConfig) -> Path:
@@ -116,6 +118,4 @@ def reproduce(out: str | Path, study: StudyConfig, backend: str = "local", worke
     run(run_pipeline, jobs, workers, Progress(dirs, study.iterations, workers, None if train_only else report))
     if train_only:
         return out
-    from pursuit.reports.study_report import write_report
-
     return write_report(out, study, specs, figures=figures)
