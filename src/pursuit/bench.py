@@ -137,7 +137,7 @@ def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str,
 
 def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, groups: int = 1,
                world_processes: bool = False, stage2_form: str = "full", device: str = "cpu") -> dict:
-    """Time the real training loop (:func:`pursuit.learn.run.train_trials`) for ``len(seeds)`` trials in this
+    """Time the real training loop (:func:`pursuit.learn.train.train_trials`) for ``len(seeds)`` trials in this
     process, in a temporary folder, past the stage-2 warm-up and burn-in (stage-2 learning and the NAC included).
 
     Returns medians over 10-iteration windows (the first two skipped): ``iteration_ms`` (wall time of one
@@ -150,8 +150,8 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
     from pathlib import Path
 
     from pursuit.config import apply_overrides
-    from pursuit.learn.run import train_trials
     from pursuit.learn.run_config import RunConfig
+    from pursuit.learn.train import train_trials
 
     window, skip = 10, 2
     iterations = window * (skip + max(1, -(-n_steps // window)))
@@ -164,7 +164,7 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
     with tempfile.TemporaryDirectory(prefix="pursuit-bench-") as tmp:
         dirs = [Path(tmp) / f"seed{s}" for s in seeds]
         cfgs = [replace(base, seed=s) for s in seeds]
-        run_log = logging.getLogger("pursuit.learn.run")
+        run_log = logging.getLogger("pursuit.learn.train")
         level, torch_threads = run_log.level, torch.get_num_threads()
         run_log.setLevel(logging.WARNING)  # the loop's per-window progress lines are noise here
         try:

@@ -170,8 +170,8 @@ def _train_targets(args) -> tuple[list[Path], list | None]:
 
 
 def cmd_train(args) -> int:
-    from pursuit.learn.run import DivergenceError, train_trials
     from pursuit.learn.stopping import TrainingStopped
+    from pursuit.learn.train import DivergenceError, train_trials
 
     run_dirs, cfgs = _train_targets(args)
     again = f"pursuit train --resume {run_dirs[0].parent if len(run_dirs) > 1 else run_dirs[0]}"

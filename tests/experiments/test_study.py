@@ -111,16 +111,16 @@ def test_analyse_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
     assert "holds no evaluation checkpoints" in capsys.readouterr().err
 
 
-def test_a_run_killed_mid_training_resumes_to_the_same_results(smoke_study, tmp_path):
+def test_a_run_killed_mid_training_resumes_to_the_same_results(smoke_study, tmp_path, train_killed_at):
     from pursuit.config import to_dict
     from pursuit.experiments.pipeline import run_pipeline
     from pursuit.experiments.study import run_folder
-    from pursuit.learn.run import train
+    from pursuit.learn.train import train
 
     study = study_config("smoke")
     spec = next(s for s in grid(study) if s.architecture == "sparse_coding")  # the cheapest run
     run_dir = run_folder(tmp_path, spec)
-    train(run_dir, spec.config, progress=False, stop_at=45)  # "killed" after the 30-iteration resume checkpoint
+    train_killed_at(train, run_dir, spec.config, progress=False, at=45)  # "killed" after the 30-iteration resume checkpoint
     run_pipeline(str(run_dir), to_dict(spec.config), to_dict(study))
     assert _tracking(run_dir) == _tracking(run_folder(smoke_study, spec))
 

@@ -9,7 +9,7 @@ import torch
 import pursuit.learn.evaluate as ev
 from pursuit.cli import main
 from pursuit.learn.loop import init_learner, learner_step
-from pursuit.learn.run import train
+from pursuit.learn.train import train
 
 from .test_train_evaluate import short_config
 

@@ -14,8 +14,9 @@ import torch
 from pursuit.cli import main
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pursuit.learn.evaluate import check_evaluation_checkpoint
-from pursuit.learn.run import PREVIOUS_RESUME_FILE, RESUME_FILE, TIMING_KEYS, list_eval_checkpoints, train
+from pursuit.learn.run import PREVIOUS_RESUME_FILE, RESUME_FILE, TIMING_KEYS, list_eval_checkpoints
 from pursuit.learn.run_folder import RunFolderBusy, hold_run_folder
+from pursuit.learn.train import train
 
 from .test_train_evaluate import SHORT, short_config
 
@@ -127,9 +128,9 @@ def test_one_writer_per_run_folder_and_a_dead_holder_never_blocks(tmp_path):
         pass
 
 
-def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path, reference, caplog):
+def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path, reference, caplog, train_killed_at):
     run_dir = tmp_path / "run"
-    train(run_dir, short_config(LONGER), progress=False, stop_at=97)  # resume checkpoints at 40 and 80
+    train_killed_at(train, run_dir, short_config(LONGER), progress=False, at=97)  # resume checkpoints at 40 and 80
     assert load_checkpoint(run_dir / PREVIOUS_RESUME_FILE, kind="resume")["iteration"] == 40
     (run_dir / RESUME_FILE).write_bytes(os.urandom(4096))
     (run_dir / "checkpoints" / "eval_0000060.pt.x1.tmp").write_bytes(b"half a checkpoint")  # a kill mid-write
@@ -189,13 +190,13 @@ def test_expected_failures_are_one_line_and_exit_2(tmp_path, capsys, make, args,
     assert len(err.strip().splitlines()) == 1
 
 
-def test_a_study_run_that_fails_on_a_corrupt_checkpoint_is_one_line(tmp_path, capsys):
+def test_a_study_run_that_fails_on_a_corrupt_checkpoint_is_one_line(tmp_path, capsys, train_killed_at):
     from pursuit.experiments.study import grid, run_folder, study_config
 
     study = study_config("smoke", ['architectures=["predictive"]'])
     spec = grid(study)[0]
     run_dir = run_folder(tmp_path, spec)
-    train(run_dir, spec.config, progress=False, stop_at=35)  # a resume checkpoint at 30, none before it
+    train_killed_at(train, run_dir, spec.config, progress=False, at=35)  # a resume checkpoint at 30, none before it
     (run_dir / RESUME_FILE).write_bytes(os.urandom(1000))
     code = main(["reproduce", "--out", str(tmp_path), "--scale", "smoke", "--set", 'architectures=["predictive"]',
                  "--workers", "1"])

@@ -9,8 +9,9 @@ import torch
 
 from pursuit.config import ConfigError, apply_overrides
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pursuit.learn.run import RESUME_FILE, TIMING_KEYS, list_eval_checkpoints, train, train_trials
+from pursuit.learn.run import RESUME_FILE, TIMING_KEYS, list_eval_checkpoints
 from pursuit.learn.run_config import RunConfig
+from pursuit.learn.train import train, train_trials
 
 SHORT = [
     "world.schedule.session_it=60", "world.schedule.reset_it=30",
@@ -34,12 +35,12 @@ def _tensors(d, prefix=""):
 
 
 @pytest.mark.parametrize("extra", [(), ("learner.visual_norm.whiten_every=25",)], ids=["default", "whiten_often"])
-def test_resume_equals_uninterrupted(tmp_path, extra):
+def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at):
     """Killed between checkpoints and resumed: the same metrics and final state, bit for bit (also with the whitener
     recomputed several times on either side of the kill)."""
     cfg = short_config(*extra)
     train(tmp_path / "a", cfg, progress=False)
-    train(tmp_path / "b", cfg, progress=False, stop_at=97)  # killed between checkpoints (last one at 80)
+    train_killed_at(train, tmp_path / "b", cfg, progress=False, at=97)  # killed between checkpoints (last one at 80)
     assert not (tmp_path / "b" / "checkpoints" / "eval_0000120.pt").exists()
     train(tmp_path / "b", resume=True, progress=False)
     for name in ("metrics.jsonl",):
@@ -82,10 +83,10 @@ def test_resume_rejects_foreign_and_incompatible_checkpoints(tmp_path):
 
 
 def test_divergence_stops_with_a_clear_message_and_keeps_checkpoints(tmp_path, monkeypatch):
-    import pursuit.learn.run as run_mod
-    from pursuit.learn.run import DivergenceError
+    import pursuit.learn.train as train_mod
+    from pursuit.learn.train import DivergenceError
 
-    real = run_mod.learner_step
+    real = train_mod.learner_step
     calls = {"n": 0}
 
     def poisoned(*args, **kw):
@@ -95,7 +96,7 @@ def test_divergence_stops_with_a_clear_message_and_keeps_checkpoints(tmp_path, m
             decision.td_error[:] = float("nan")
         return decision, st
 
-    monkeypatch.setattr(run_mod, "learner_step", poisoned)
+    monkeypatch.setattr(train_mod, "learner_step", poisoned)
     with pytest.raises(DivergenceError, match="iteration 54: TD error became NaN"):
         train(tmp_path / "r", short_config(), progress=False)
     assert load_checkpoint(tmp_path / "r" / RESUME_FILE, kind="resume")["iteration"] == 40
@@ -115,11 +116,11 @@ def _assert_same_checkpoint(a, b, kind):
 
 
 @pytest.mark.parametrize(("groups", "world_processes"), [(1, False), (2, True)], ids=["one-batch", "world-processes"])
-def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, world_processes):
+def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, world_processes, train_killed_at):
     cfgs = [replace(short_config(), seed=seed) for seed in (5, 6)]
     together = [tmp_path / "together" / f"t{i}" for i in range(2)]
     kw = dict(progress=False, groups=groups, world_processes=world_processes)
-    train_trials(together, cfgs, stop_at=97, **kw)  # killed between checkpoints (last one at 80)
+    train_killed_at(train_trials, together, cfgs, at=97, **kw)  # killed between checkpoints (last one at 80)
     train_trials(together, resume=True, **kw)
     for i, cfg in enumerate(cfgs):
         alone = train(tmp_path / "alone" / f"t{i}", cfg, progress=False)

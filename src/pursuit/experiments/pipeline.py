@@ -23,7 +23,8 @@ def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from pursuit.config import from_dict
-    from pursuit.learn.run import has_resume, list_eval_checkpoints, load_resume, train_trials
+    from pursuit.learn.run import has_resume, list_eval_checkpoints, load_resume
+    from pursuit.learn.train import train_trials
 
     logging.basicConfig(level=logging.WARNING)
     batches: dict[tuple[int, bool], list[tuple[Path, RunConfig]]] = {}
@@ -40,12 +41,13 @@ def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
             p.mkdir(parents=True, exist_ok=True)
             write_status(p, "train")
 
-        def on_window(it: int, paths=paths, total=total) -> None:
-            for p in paths:
-                write_status(p, "train", iteration=it, of=total)
+        def show(report, paths=paths, total=total) -> None:
+            if report.rows is not None:  # a metrics window ended
+                for p in paths:
+                    write_status(p, "train", iteration=report.iteration, of=total)
 
         train_trials(paths, None if resume else [m[1] for m in members], resume=resume, progress=False,
-                     on_window=on_window)
+                     callback=show)
     for d in run_dirs:
         write_status(Path(d), "trained")
     return {}

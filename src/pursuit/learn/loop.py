@@ -1,8 +1,9 @@
-"""Learn layer, the training loop: the robot behaves, and the encoder and the controller co-adapt online.
+"""Learn layer, the learner's step: the robot perceives, the encoder and the controller co-adapt online, and it
+chooses its next action.
 
 One iteration (docs/model.md §0): observe (render + senses) -> normalise proprioception -> encode (stage 1,
-reward, predictor, stage 2) -> normalise φ_v -> natural actor-critic update for the previous action -> choose
-the next eye acceleration -> the world moves. Read :func:`train` top to bottom.
+reward, predictor, stage 2) -> normalise φ_v -> actor-critic update for the previous action -> choose the next eye
+acceleration (:func:`learner_step`) -> the world moves. The loop around it is :mod:`pursuit.learn.train`.
 """
 
 from __future__ import annotations
