@@ -10,10 +10,11 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor
 
+from pursuit.senses.fovea import FOVEA_PX
+
 PATCH_PX = 10
 STRIDE_PX = 5
-WINDOW_PX = 55
-N_PATCHES = ((WINDOW_PX - PATCH_PX) // STRIDE_PX + 1) ** 2  # 100
+N_PATCHES = ((FOVEA_PX - PATCH_PX) // STRIDE_PX + 1) ** 2  # 100
 PATCH_DIM = PATCH_PX * PATCH_PX  # 100
 
 # eps of the unit-norm step: real texture patches have norms >> 1e-4 (pixel values O(0.1-1)), while the float32
@@ -46,8 +47,8 @@ def extract_patches(windows: Tensor, eps: float = NORM_EPS) -> Tensor:
         (B, S, P=100, D=100) float32 patches x_{1,s,i}(t), zero-mean and unit-norm (norm ~0 for blank patches).
     """
     b, s, h, w = windows.shape
-    if (h, w) != (WINDOW_PX, WINDOW_PX):
-        raise ValueError(f"windows must be (B,S,{WINDOW_PX},{WINDOW_PX}), got {tuple(windows.shape)}")
+    if (h, w) != (FOVEA_PX, FOVEA_PX):
+        raise ValueError(f"windows must be (B,S,{FOVEA_PX},{FOVEA_PX}), got {tuple(windows.shape)}")
     cols = F.unfold(windows.reshape(b * s, 1, h, w), kernel_size=PATCH_PX, stride=STRIDE_PX)  # (B*S, D, P)
     x = cols.transpose(1, 2).reshape(b, s, N_PATCHES, PATCH_DIM)
     return normalise_patches(x, eps)

@@ -25,7 +25,7 @@ from scipy import ndimage
 from pursuit.config import Validated, from_dict, param, to_dict
 from pursuit.encoder import gassom as gs
 from pursuit.rng import numpy_stream, torch_stream
-from pursuit.senses.fovea import FOVEA_PX, WINDOW_PX, fine_window, pyramid_reduce
+from pursuit.senses.fovea import CENTRE_WINDOW_PX, FOVEA_PX, fine_window, pyramid_reduce
 
 STAGE1_IMAGES = ("grass", "gravel", "brick", "camera", "chelsea", "coffee", "astronaut", "rocket")
 SHIPPED = "stage1_bases.pt"
@@ -89,7 +89,7 @@ def gaze_path(cfg: Stage1Config, shape: tuple[int, int], n_frames: int, rng: np.
     amp = rng.exponential(cfg.saccade_px, size=n_frames)
     ang = rng.uniform(0.0, 2 * np.pi, size=n_frames)
     steps += sacc[:, None] * amp[:, None] * np.stack([np.sin(ang), np.cos(ang)], -1)
-    margin = WINDOW_PX / (np.sqrt(2.0) if cfg.rotate else 2.0)  # the (rotated) window stays inside
+    margin = CENTRE_WINDOW_PX / (np.sqrt(2.0) if cfg.rotate else 2.0)  # the (rotated) window stays inside
     lo = margin + 1.0
     hi = np.array(shape, dtype=float) - margin - 2.0
     start = rng.uniform(lo, hi)
@@ -103,13 +103,13 @@ def windows(img: np.ndarray, centres: np.ndarray, angle_rad: float = 0.0) -> np.
     """Bilinear 110×110 windows at sub-pixel centres, the sampling grid rotated by ``angle_rad``.
 
     img (H,W), centres (T,2) (row, col) -> (T,110,110) float32. Out-of-image samples are reflected."""
-    r = np.arange(WINDOW_PX) - (WINDOW_PX - 1) / 2.0
+    r = np.arange(CENTRE_WINDOW_PX) - (CENTRE_WINDOW_PX - 1) / 2.0
     dy, dx = np.meshgrid(r, r, indexing="ij")
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     rows = centres[:, 0, None, None] + (c * dy - s * dx)[None]
     cols = centres[:, 1, None, None] + (s * dy + c * dx)[None]
     out = ndimage.map_coordinates(img, [rows.ravel(), cols.ravel()], order=1, mode="reflect")
-    return out.reshape(len(centres), WINDOW_PX, WINDOW_PX).astype(np.float32)
+    return out.reshape(len(centres), CENTRE_WINDOW_PX, CENTRE_WINDOW_PX).astype(np.float32)
 
 
 def patches(win55: torch.Tensor, patch_px: int = 10, stride_px: int = 5) -> torch.Tensor:

@@ -24,10 +24,10 @@ from gymnasium import spaces
 
 from pursuit.senses.fovea import FOVEA_PX
 from pursuit.senses.proprio import N_PROPRIO
-from pursuit.world.eye import N_ACTIONS
+from pursuit.world.eye import N_ACTIONS, NO_OP
 from pursuit.world.scene import World, WorldConfig, WorldStep
 
-NO_OP_ACTION = np.array([N_ACTIONS // 2, N_ACTIONS // 2])  # index 5 = zero acceleration on both axes
+NO_OP_ACTION = np.array([NO_OP, NO_OP])  # zero acceleration on both axes
 
 
 ENV_ID = "pursuit/Pursuit-v0"

@@ -161,7 +161,8 @@ def prediction_accuracy(world: World, run_dir: Path, study: StudyConfig) -> dict
     from pursuit.encoder import predictor as pred
     from pursuit.encoder.patches import extract_patches
     from pursuit.experiments.gabor import fit_bases
-    from pursuit.learn.loop import NO_OP, observation_tensors
+    from pursuit.learn.loop import observation_tensors
+    from pursuit.world.eye import NO_OP
     from pursuit.world.trajectory import babble_trajectory
 
     cfg, learner, it = load_run_checkpoint(run_dir)

@@ -34,11 +34,10 @@ from pursuit.encoder.pathway import (
     stack_trials,
 )
 from pursuit.rng import torch_stream
-from pursuit.world.eye import ACTIONS_DEG, N_ACTIONS
+from pursuit.world.eye import ACTIONS_DEG, NO_OP
 from pursuit.world.scene import ON_HAND_RADIUS_M, WorldStep
 
 log = logging.getLogger(__name__)
-NO_OP = N_ACTIONS // 2  # index of the zero acceleration
 ACCELERATIONS = np.asarray(ACTIONS_DEG)  # (11,) deg/sample² of each action index
 
 

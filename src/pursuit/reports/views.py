@@ -10,7 +10,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from pursuit.rng import numpy_stream
-from pursuit.senses.fovea import FOVEA_PX, WINDOW_PX, coarse_window, fine_window
+from pursuit.senses.fovea import CENTRE_WINDOW_PX, FOVEA_PX, coarse_window, fine_window
 from pursuit.world.scene import World, WorldConfig
 from pursuit.world.trajectory import draw_via
 
@@ -20,7 +20,7 @@ def _outline(image: np.ndarray) -> Image.Image:
     img = Image.fromarray(image)
     draw = ImageDraw.Draw(img)
     h, w = image.shape[:2]
-    for size, colour in ((WINDOW_PX, (0, 255, 0)), (FOVEA_PX, (255, 0, 0))):
+    for size, colour in ((CENTRE_WINDOW_PX, (0, 255, 0)), (FOVEA_PX, (255, 0, 0))):
         x0, y0 = (w - size) // 2, (h - size) // 2
         draw.rectangle([x0, y0, x0 + size - 1, y0 + size - 1], outline=colour)
     return img

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-WINDOW_PX = 110
-FOVEA_PX = 55
-_FINE_START = (WINDOW_PX - FOVEA_PX) // 2  # 27: the 55x55 window sits at [27:82]
+CENTRE_WINDOW_PX = 110  # the centre of the eye image that the world renders; the coarse fovea is it reduced 2x
+FOVEA_PX = 55  # both foveae, and the encoder's input window
+_FINE_START = (CENTRE_WINDOW_PX - FOVEA_PX) // 2  # 27: the 55x55 window sits at [27:82]
 _BINOMIAL5 = np.array([1.0, 4.0, 6.0, 4.0, 1.0], dtype=np.float32) / 16.0
 
 

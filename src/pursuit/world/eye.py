@@ -18,6 +18,7 @@ from pursuit.config import ConfigError, Validated, param
 
 ACTIONS_DEG = (-1.6, -0.8, -0.4, -0.2, -0.1, 0.0, 0.1, 0.2, 0.4, 0.8, 1.6)  # Eq. 7, deg/sample²
 N_ACTIONS = len(ACTIONS_DEG)
+NO_OP = N_ACTIONS // 2  # index of the zero acceleration
 _ACTIONS = np.asarray(ACTIONS_DEG, dtype=float)
 
 
