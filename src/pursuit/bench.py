@@ -27,7 +27,7 @@ def median_ms(fn: Callable[[], object], n: int, warmup: int = 3) -> float:
 def matmul_gflops(size: int = 1024, n: int = 20) -> dict[str, float]:
     """Measured float32 matmul throughput (GFLOP/s) with torch's current thread count: square ``size``x``size``,
     and the encoder's dominant shape (the same probe ``bench_encoder`` divides by)."""
-    from pursuit.encoder.pathway import matmul_gflops as encoder_shape_gflops
+    from pursuit.encoder.cost import matmul_gflops as encoder_shape_gflops
 
     a, b = torch.randn(size, size), torch.randn(size, size)
     square = 2 * size**3 / (median_ms(lambda: a @ b, n) * 1e-3) / 1e9
@@ -70,7 +70,8 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
         report["babbling_target_velocity_sd_deg"] = {"pan": float(sd[0]), "tilt": float(sd[1]),
                                                      "paper_pan": 0.7337, "paper_tilt": 0.6387}
     if "encoder" in parts:
-        from pursuit.encoder.pathway import EncoderConfig, bench_encoder
+        from pursuit.encoder.cost import bench_encoder
+        from pursuit.encoder.pathway import EncoderConfig
         from pursuit.learn.loop import resolve_device
 
         dev = resolve_device(device)
@@ -92,8 +93,9 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
 def _add_trial_limits(report: dict) -> None:
     """Per trial-iteration limit of each mode: one trial's encoder arithmetic (of its stage-2 form) at the 1-thread
     matmul rate plus its render, divided by the trials that can run at once (cores)."""
-    from pursuit.encoder.pathway import EncoderConfig, encoder_flops
-    from pursuit.encoder.pathway import matmul_gflops as encoder_shape_gflops
+    from pursuit.encoder.cost import encoder_flops
+    from pursuit.encoder.cost import matmul_gflops as encoder_shape_gflops
+    from pursuit.encoder.pathway import EncoderConfig
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -118,7 +120,8 @@ def _add_trial_limits(report: dict) -> None:
 def _add_limits(report: dict) -> None:
     """The ratio of each training iteration to its limit: the predictive encoder's arithmetic at the measured
     matmul rate plus the backend's render time."""
-    from pursuit.encoder.pathway import EncoderConfig, encoder_flops
+    from pursuit.encoder.cost import encoder_flops
+    from pursuit.encoder.pathway import EncoderConfig
 
     gflops = report["machine"]["matmul_encoder_shape_gflops"]
     arithmetic_ms = encoder_flops(EncoderConfig()) / 1e9 / gflops * 1e3

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from pursuit.config import ConfigError
+from pursuit.encoder import cost
 from pursuit.encoder import gassom as gs
 from pursuit.encoder import pathway as pw
 from pursuit.encoder import stage2 as s2
@@ -69,7 +70,7 @@ def test_config_and_flops():
     assert pw.EncoderConfig().architecture == "predictive"
     with pytest.raises(ConfigError):
         pw.EncoderConfig(architecture="nope")
-    f = {a: pw.encoder_flops(pw.EncoderConfig(architecture=a)) for a in ARCHS}
+    f = {a: cost.encoder_flops(pw.EncoderConfig(architecture=a)) for a in ARCHS}
     assert f["sparse_coding"] < f["no_prediction"] < f["predictive"]
 
 
@@ -84,7 +85,7 @@ def test_paper_sizes_on_random_windows(arch):
 
 
 def test_bench_encoder_runs():
-    res = pw.bench_encoder(pw.EncoderConfig(), n_iter=2)
+    res = cost.bench_encoder(pw.EncoderConfig(), n_iter=2)
     for key in ("stage1_projection_ms", "reward_ms", "predictor_ms", "stage2_encode_ms", "stage2_update_ms",
                 "sparse_ms", "encoder_ms"):
         assert res[key] > 0
@@ -116,7 +117,7 @@ def test_span_form_is_exact(architecture, z_dim):
         lifted = torch.einsum("sdr,bspr->bspd", lift, y["span"])
         assert torch.allclose(lifted, y["full"], atol=1e-4), whitened
     assert pw.stage2_bases(sts["span"]).shape == (2, 16, 1024, 2)
-    assert pw.encoder_flops(cfgs["span"]) < 0.7 * pw.encoder_flops(cfgs["full"])
+    assert cost.encoder_flops(cfgs["span"]) < 0.7 * cost.encoder_flops(cfgs["full"])
 
 
 def test_the_sparse_coder_has_no_span_form():

@@ -1,0 +1,130 @@
+"""Encoder, cost: the arithmetic of one learning iteration of the visual pathway (FLOP, counted from its shapes)
+and its measured time per part, which ``pursuit bench`` sets against this machine's matmul rate.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Any
+
+import torch
+
+from pursuit.encoder import features as feat
+from pursuit.encoder import gassom as gs
+from pursuit.encoder import predictor as pred
+from pursuit.encoder import sparse as sc
+from pursuit.encoder import stage2 as s2
+from pursuit.encoder.patches import N_PATCHES, PATCH_DIM, extract_patches
+from pursuit.encoder.pathway import N_SCALES, EncoderConfig, EncoderState, encode_step, init_encoder, stage2_config
+
+
+def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
+    """Arithmetic (FLOP, multiply-add = 2) of one learning iteration for one env at the paper's sizes.
+
+    Counts the matrix work: stage-1 projection, reward, predictor forward + SGD, stage-2 whitening, projection,
+    HMM, basis and transition updates (or the sparse coder). Normalisations and Gram-Schmidt are O(D·N) extras.
+    """
+    s, p, d = N_SCALES, N_PATCHES, PATCH_DIM
+    f = 2 * s * p * d * 2 * n_nodes + 3 * s * p * n_nodes * 2  # stage 1 (Eq. 2) + reward (Eq. 12)
+    if cfg.architecture == "sparse_coding":
+        c = cfg.sparse
+        return f + sc.sparse_flops(s, p, 2 * d, c.n_atoms, c.n_active, c.learn)
+    c2 = cfg.stage2
+    r_dim = d + 2 * n_nodes if cfg.architecture == "predictive" else 2 * d
+    span_dim = (d - 1) + (2 * n_nodes if cfg.architecture == "predictive" else d - 1)
+    dim = 4 * n_nodes if cfg.stage2_form == "full" else span_dim
+    f += s2.stage2_flops(s, p, dim, c2.n_nodes, c2.whiten, c2.learn, r_dim)
+    if cfg.architecture == "predictive":
+        f += pred.predictor_flops(s, n_nodes, p, cfg.predictor.n_inputs, cfg.predictor.n_hidden)
+    return f
+
+
+def _time_ms(fn, n_iter: int, device: torch.device) -> float:
+    """Wall time of ``fn()`` in ms: the 20th percentile over ``n_iter`` calls after 3 warm-up calls (robust to
+    other processes on a shared machine, where the median mostly measures contention)."""
+
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    for _ in range(3):
+        fn()
+    times = []
+    for _ in range(n_iter):
+        sync()
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * sorted(times)[len(times) // 5]
+
+
+def _learning_state(cfg: EncoderConfig, gen: torch.Generator, device: torch.device) -> EncoderState:
+    """A random-stage-1 encoder already in the stage-2 learning phase (identity whitener), for timing."""
+    st = init_encoder(cfg, gen, device, gs.init_state(gs.GassomConfig(), N_SCALES, gen, device))
+    st = replace(st, fresh=torch.zeros_like(st.fresh))
+    if st.stage2 is not None:
+        c2 = stage2_config(cfg)
+        it = torch.full((), c2.warmup_it + c2.burnin_it + 1, dtype=torch.int64, device=device)
+        st = replace(st, stage2=replace(st.stage2, it=it, fresh=torch.zeros_like(st.stage2.fresh),
+                                        whitener=st.stage2.in_map.clone()))  # same shape as A·C·W
+    return st
+
+
+def matmul_gflops(device: str | torch.device = "cpu", n_iter: int = 20) -> float:
+    """float32 matmul throughput (GFLOP/s) at the encoder's dominant shape, (100 x 1024)(1024 x 512), 2 scales."""
+    dev = torch.device(device)
+    a, b = torch.randn(2, 100, 1024, device=dev), torch.randn(2, 1024, 512, device=dev)
+    return 2 * 2 * 100 * 1024 * 512 / (_time_ms(lambda: torch.bmm(a, b), n_iter, dev) * 1e6)
+
+
+def _bench_parts(cfg: EncoderConfig, gen: torch.Generator, dev: torch.device) -> dict[str, Any]:
+    """One closure per timed component, on random inputs at the paper's sizes (B = 1, learning phase)."""
+    st = _learning_state(replace(cfg, architecture="predictive", stage2_form="full"), gen, dev)
+    w, u = torch.rand(1, N_SCALES, 55, 55, generator=gen, device=dev), torch.randn(1, 12, generator=gen, device=dev)
+    x = extract_patches(w)
+    p = gs.project(st.stage1, x)
+    p_prev = p + 0.01 * torch.randn(p.shape, generator=gen, device=dev)
+    keep = torch.ones(1, dtype=torch.bool, device=dev)
+    gcfg = s2.gassom_config(cfg.stage2, 4 * p.shape[-2])
+    r = torch.cat([x, p_prev.flatten(-2)], -1)
+    y = s2.prepare_input(st.stage2, r, whitened=cfg.stage2.whiten)
+    proj = gs.project(st.stage2.gassom, y)
+    post = gs.filter(gcfg, st.stage2.gassom, gs.energy(proj), st.stage2.belief)
+    sst, z = sc.init_sparse(cfg.sparse, N_SCALES, 2 * PATCH_DIM, gen, dev), sc.patch_pairs(x, x)
+    full = _learning_state(cfg, gen, dev)
+
+    def pred_step():
+        fwd = pred.forward(st.predictor, p_prev, u)
+        return pred.update_predictor(cfg.predictor, st.predictor, fwd, p_prev, p, u, keep)
+
+    def s2_encode():
+        yy = s2.prepare_input(st.stage2, r, whitened=cfg.stage2.whiten)
+        return gs.filter(gcfg, st.stage2.gassom, gs.energy(gs.project(st.stage2.gassom, yy)), st.stage2.belief)
+
+    return {
+        "patches_ms": lambda: extract_patches(w),
+        "stage1_projection_ms": lambda: gs.project(st.stage1, x),
+        "reward_ms": lambda: feat.reward(p, p_prev),
+        "predictor_ms": pred_step,
+        "stage2_encode_ms": s2_encode,
+        "stage2_update_ms": lambda: gs.update(gcfg, st.stage2.gassom, y, proj, post, st.stage2.belief),
+        "sparse_ms": lambda: sc.sparse_step(cfg.sparse, sst, z, keep),
+        "encoder_ms": lambda: encode_step(cfg, full, w, u),
+    }
+
+
+def bench_encoder(cfg: EncoderConfig, n_iter: int = 30, device: str | torch.device = "cpu") -> dict[str, float]:
+    """Milliseconds per iteration (B = 1, paper sizes, learning phase) of each component and the whole encoder.
+
+    Returns keys ``patches_ms``, ``stage1_projection_ms``, ``reward_ms``, ``predictor_ms`` (forward + SGD),
+    ``stage2_encode_ms`` (whitening + projection + HMM, predictive input), ``stage2_update_ms`` (basis +
+    transition update), ``sparse_ms`` (sparse coder step), ``encoder_ms`` (``encode_step`` of
+    ``cfg.architecture``), ``encoder_mflop``, ``matmul_gflops`` and ``ratio_to_matmul`` (encoder time divided by
+    the time its arithmetic takes at the measured matmul rate). Uses the caller's torch thread setting.
+    """
+    dev = torch.device(device)
+    parts = _bench_parts(cfg, torch.Generator(device=dev).manual_seed(0), dev)
+    res = {name: _time_ms(fn, n_iter, dev) for name, fn in parts.items()}
+    res["encoder_mflop"] = encoder_flops(cfg) / 1e6
+    res["matmul_gflops"] = matmul_gflops(dev)
+    res["ratio_to_matmul"] = res["encoder_ms"] / (res["encoder_mflop"] / res["matmul_gflops"])
+    return res
