@@ -2,7 +2,8 @@
 beside one alone, all through the real training loop."""
 
 from pursuit.bench import bench_trials
-from pursuit.cli import _format_trials, main
+from pursuit.cli import main
+from pursuit.commands import _format_trials
 
 
 def test_bench_trials_reports_per_trial_iteration_beside_a_single_trial():
