@@ -8,6 +8,7 @@ from PIL import Image
 
 from pursuit.config import ConfigError
 from pursuit.rng import numpy_stream
+from pursuit.world.texture_filter import prefilter, prefilter_for_view, texels_per_pixel
 from pursuit.world.textures import (
     BUNDLED_NAMES,
     TextureBank,
@@ -17,10 +18,7 @@ from pursuit.world.textures import (
     leaf_radii,
     load_bundled,
     load_dead_leaves,
-    prefilter,
-    prefilter_for_view,
     texels_per_degree,
-    texels_per_pixel,
     to_texture,
 )
 

@@ -29,7 +29,8 @@ from pursuit.world.render import make_renderer
 from pursuit.world.render.base import RenderConfig
 from pursuit.world.robot import RobotConfig, build_robot_model
 from pursuit.world.schedule import ArmRestConfig, ScheduleConfig, is_reset, is_session_start, session_type
-from pursuit.world.textures import TextureBank, TextureConfig, prefilter_for_view
+from pursuit.world.texture_filter import prefilter_for_view
+from pursuit.world.textures import TextureBank, TextureConfig
 from pursuit.world.trajectory import BabbleConfig, Babbler
 
 log = logging.getLogger(__name__)
