@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -114,13 +112,26 @@ def test_fit_bases_reads_row_major_patches():
         gb.fit_bases(np.zeros((2, 99)))
 
 
-def test_fit_is_fast_enough():
-    # budget 60 ms per 10x10 fit; the bound here is loose (the machine is shared with training runs) and
-    # only catches a fitter that runs every start to convergence or loses the analytic Jacobian
+def test_fit_keeps_its_evaluation_budget(monkeypatch):
+    """What keeps a fit fast (its time is measured by ``pursuit bench``, not here): the analytic Jacobian is used,
+    and the starts are screened briefly with only the best polished, never every start run to convergence."""
+    calls = {"model": 0, "jacobian": 0}
+    model, jacobian = gb._model, gb._jacobian
+
+    def counted(name, fn):
+        def wrapper(*args, **kw):
+            calls[name] += 1
+            return fn(*args, **kw)
+        return wrapper
+
+    monkeypatch.setattr(gb, "_model", counted("model", model))
+    monkeypatch.setattr(gb, "_jacobian", counted("jacobian", jacobian))
     rng = np.random.default_rng(5)
     patches = [_planted(f, th, 0.4, rng)[1] for f in (0.1, 0.25) for th in (20.0, 80.0, 140.0)]
     patches += [rng.normal(size=(SIZE, SIZE)) for _ in range(4)]
-    t0 = time.perf_counter()
     for p in patches:
+        calls.update(model=0, jacobian=0)
         gb.fit_gabor(p)
-    assert (time.perf_counter() - t0) / len(patches) < 0.15
+        assert calls["jacobian"] > 0
+        # two start envelopes, then at most SCREEN_NFEV per start and POLISH_NFEV once (+1 per solver start)
+        assert calls["model"] <= 2 + gb.N_PHASE_STARTS * (gb.SCREEN_NFEV + 1) + gb.POLISH_NFEV + 1

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import time
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import pytest
 
@@ -19,10 +19,10 @@ def test_model_is_trimmed_and_cached(robot, model_cache):
     assert not root.findall(".//collision")
     assert all(m.get("filename").startswith(str(robot.mesh_dir)) for m in root.iter("mesh"))
     assert 15_000 < robot.n_triangles < 30_000
-    start = time.perf_counter()
+    stamps = {p: p.stat().st_mtime_ns for p in Path(model_cache).rglob("*") if p.is_file()}
     again = build_robot_model(RobotConfig(cache_dir=str(model_cache)))
     assert again.urdf_path == robot.urdf_path
-    assert time.perf_counter() - start < 0.5
+    assert stamps == {p: p.stat().st_mtime_ns for p in Path(model_cache).rglob("*") if p.is_file()}  # the cache, reused
 
 
 def test_rebuilds_when_settings_change(robot, model_cache):

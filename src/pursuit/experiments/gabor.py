@@ -133,6 +133,36 @@ def _wrap_params(p: np.ndarray) -> GaborParams:
     return GaborParams(a, x0, y0, sx, sy, float(th), f, ph, c)
 
 
+FEASIBLE_EPS = 1e-6  # least_squares' trf method needs a start strictly inside the bounds
+
+
+def _start(z: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """The fit's start and bounds for a standardised (size, size) patch ``z``: (start, lower, upper, linear
+    amplitude, linear phase); parameters as :func:`_model` takes them."""
+    size = z.shape[0]
+    # Start: FFT peak for (f, θ); energy centroid for (x0, y0); one envelope width from the energy's radial second
+    # moment (the squared envelope has variance σ²/2 per axis, so σ² in all), clipped to the bounds.
+    f0, th0 = _fft_peak(z)
+    w = z.ravel() ** 2 / z.size  # sums to 1: z has unit variance
+    cx, cy = w @ x, w @ y
+    spread = np.sqrt(w @ ((x - cx) ** 2 + (y - cy) ** 2))
+    margin = size / 4.0
+    lo = np.array([0.0, -margin, -margin, 0.5, 0.5, -3 * np.pi, FREQ_BOUNDS_CYC_PER_PX[0], -3 * np.pi, -np.inf])
+    hi = np.array([np.inf, size - 1 + margin, size - 1 + margin, size, size, 3 * np.pi, FREQ_BOUNDS_CYC_PER_PX[1],
+                   3 * np.pi, np.inf])
+    start = np.clip(np.array([1.0, cx, cy, spread, spread, th0, f0, 0.0, 0.0]), lo + FEASIBLE_EPS, hi - FEASIBLE_EPS)
+
+    # The phase start: the best carrier phase and amplitude for the start's envelope, found linearly from the
+    # projections on the cos and sin carriers. The other starts step it by π/2: the start's envelope and frequency
+    # are only approximate, and its linear phase can lie in a wrong basin (e.g. fitting one lobe of an odd Gabor).
+    env_cos = _model(np.r_[1.0, start[1:7], 0.0, 0.0], x, y)
+    env_sin = _model(np.r_[1.0, start[1:7], -np.pi / 2, 0.0], x, y)
+    (ca, sa), *_ = np.linalg.lstsq(np.stack([env_cos, env_sin], axis=1), z.ravel(), rcond=None)
+    # ca·cos(α) + sa·sin(α) = A·cos(α − atan2(sa, ca)); the floor keeps the start off the A = 0 bound.
+    ph_lin, amp_lin = -np.arctan2(sa, ca), max(float(np.hypot(ca, sa)), 0.1)
+    return start, lo, hi, amp_lin, ph_lin
+
+
 def fit_gabor(patch: np.ndarray) -> GaborFit:
     """Least-squares Gabor fit of one square patch.
 
@@ -161,27 +191,7 @@ def fit_gabor(patch: np.ndarray) -> GaborFit:
     # Fit the standardised patch: the solver's tolerances are then independent of the basis vectors' scale.
     z = (patch - mean) / sd
 
-    # Start: FFT peak for (f, θ); energy centroid for (x0, y0); one envelope width from the energy's radial second
-    # moment (the squared envelope has variance σ²/2 per axis, so σ² in all), clipped to the bounds.
-    f0, th0 = _fft_peak(z)
-    w = z.ravel() ** 2 / z.size  # sums to 1: z has unit variance
-    cx, cy = w @ x, w @ y
-    spread = np.sqrt(w @ ((x - cx) ** 2 + (y - cy) ** 2))
-    margin = size / 4.0
-    lo = np.array([0.0, -margin, -margin, 0.5, 0.5, -3 * np.pi, FREQ_BOUNDS_CYC_PER_PX[0], -3 * np.pi, -np.inf])
-    hi = np.array([np.inf, size - 1 + margin, size - 1 + margin, size, size, 3 * np.pi, FREQ_BOUNDS_CYC_PER_PX[1],
-                   3 * np.pi, np.inf])
-    eps = 1e-6  # trf needs a strictly feasible start
-    start = np.clip(np.array([1.0, cx, cy, spread, spread, th0, f0, 0.0, 0.0]), lo + eps, hi - eps)
-
-    # The phase start: the best carrier phase and amplitude for the start's envelope, found linearly from the
-    # projections on the cos and sin carriers. The other starts step it by π/2: the start's envelope and frequency
-    # are only approximate, and its linear phase can lie in a wrong basin (e.g. fitting one lobe of an odd Gabor).
-    env_cos = _model(np.r_[1.0, start[1:7], 0.0, 0.0], x, y)
-    env_sin = _model(np.r_[1.0, start[1:7], -np.pi / 2, 0.0], x, y)
-    (ca, sa), *_ = np.linalg.lstsq(np.stack([env_cos, env_sin], axis=1), z.ravel(), rcond=None)
-    # ca·cos(α) + sa·sin(α) = A·cos(α − atan2(sa, ca)); the floor keeps the start off the A = 0 bound.
-    ph_lin, amp_lin = -np.arctan2(sa, ca), max(float(np.hypot(ca, sa)), 0.1)
+    start, lo, hi, amp_lin, ph_lin = _start(z, x, y)
 
     def residual(p: np.ndarray) -> np.ndarray:
         return _model(p, x, y) - z.ravel()
@@ -202,7 +212,7 @@ def fit_gabor(patch: np.ndarray) -> GaborFit:
         p0 = start.copy()
         p0[0] = amp_lin
         p0[7] = ph_lin + k * np.pi / 2
-        screened.append(solve(np.clip(p0, lo + eps, hi - eps), SCREEN_NFEV))
+        screened.append(solve(np.clip(p0, lo + FEASIBLE_EPS, hi - FEASIBLE_EPS), SCREEN_NFEV))
     best = min(screened, key=lambda sol: sol.cost)
     if best.status == 0:  # stopped by max_nfev, not converged
         polished = solve(best.x, POLISH_NFEV)
