@@ -12,10 +12,21 @@ def small_config(**schedule) -> WorldConfig:
 
 
 @pytest.fixture(scope="session")
-def world():
+def shared_world():
     w = World(small_config(), seed=0)
     yield w
     w.close()
+
+
+@pytest.fixture
+def world(shared_world):
+    """The session's world (slow to build), handed to each test as it was: whatever a test leaves behind, a test
+    mode or a changed state, even when it fails, is undone before the next one."""
+    saved = shared_world.state()
+    yield shared_world
+    if shared_world.scripted_arm is not None:
+        shared_world.end_test()
+    shared_world.load_state(saved)
 
 
 @pytest.fixture
