@@ -113,25 +113,24 @@ def test_fit_bases_reads_row_major_patches():
 
 
 def test_fit_keeps_its_evaluation_budget(monkeypatch):
-    """What keeps a fit fast (its time is measured by ``pursuit bench``, not here): the analytic Jacobian is used,
-    and the starts are screened briefly with only the best polished, never every start run to convergence."""
-    calls = {"model": 0, "jacobian": 0}
-    model, jacobian = gb._model, gb._jacobian
+    """What keeps a fit fast (its time is measured by ``pursuit bench``, not here): every phase start is screened
+    with a short budget and only the best one is polished, never every start run to convergence, and the solver
+    gets the analytic Jacobian."""
+    solves = []
+    real = gb.least_squares
 
-    def counted(name, fn):
-        def wrapper(*args, **kw):
-            calls[name] += 1
-            return fn(*args, **kw)
-        return wrapper
+    def spy(fun, x0, jac=None, max_nfev=None, **kw):
+        solves.append((max_nfev, jac))
+        return real(fun, x0, jac=jac, max_nfev=max_nfev, **kw)
 
-    monkeypatch.setattr(gb, "_model", counted("model", model))
-    monkeypatch.setattr(gb, "_jacobian", counted("jacobian", jacobian))
+    monkeypatch.setattr(gb, "least_squares", spy)
     rng = np.random.default_rng(5)
     patches = [_planted(f, th, 0.4, rng)[1] for f in (0.1, 0.25) for th in (20.0, 80.0, 140.0)]
     patches += [rng.normal(size=(SIZE, SIZE)) for _ in range(4)]
     for p in patches:
-        calls.update(model=0, jacobian=0)
+        solves.clear()
         gb.fit_gabor(p)
-        assert calls["jacobian"] > 0
-        # two start envelopes, then at most SCREEN_NFEV per start and POLISH_NFEV once (+1 per solver start)
-        assert calls["model"] <= 2 + gb.N_PHASE_STARTS * (gb.SCREEN_NFEV + 1) + gb.POLISH_NFEV + 1
+        budgets = [n for n, _ in solves]
+        assert budgets[:gb.N_PHASE_STARTS] == [gb.SCREEN_NFEV] * gb.N_PHASE_STARTS
+        assert budgets[gb.N_PHASE_STARTS:] in ([], [gb.POLISH_NFEV])
+        assert all(callable(jac) for _, jac in solves)

@@ -126,11 +126,8 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
         out.update(reference_rmses(world, frozen, learner, ecfg, cases, modes, progress))
     for mode in modes:
         for condition in conditions:
-            rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
-                     for i, c in enumerate(cases)]
-            out[f"{condition}/{mode}"] = _summary(rmses)
-            if progress:
-                progress(f"{condition}/{mode}", out[f"{condition}/{mode}"])
+            out[f"{condition}/{mode}"] = _tracked(world, frozen, learner, cases, condition, mode, ecfg, progress,
+                                                  f"{condition}/{mode}")
     out["still_eye"] = _summary([still_eye_rmse(world, c) for c in cases])
     return out
 
@@ -153,12 +150,21 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
         theta, out[f"{name}_fit"] = fit_supervised_actor(frozen.controller.actor, samples, scfg)
         supervised = with_actor(learner, theta)
         for mode in modes:
-            rmses = [run_case(world, frozen, supervised, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
-                     for i, c in enumerate(cases)]
-            out[f"{name}/{mode}"] = _summary(rmses)
-            if progress:
-                progress(f"{name}/{mode}", out[f"{name}/{mode}"])
+            out[f"{name}/{mode}"] = _tracked(world, frozen, supervised, cases, condition, mode, ecfg, progress,
+                                             f"{name}/{mode}")
     return out
+
+
+def _tracked(world: World, frozen: LearnerConfig, learner: LearnerState, cases: list, condition: str, mode: str,
+             ecfg: EvalConfig, progress, name: str) -> dict:
+    """RMSE summary of ``learner`` on every case in one condition and mode (trajectory i samples with the policy
+    seed test_seed + i), reported to ``progress`` as ``name``."""
+    rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
+             for i, c in enumerate(cases)]
+    summary = _summary(rmses)
+    if progress:
+        progress(name, summary)
+    return summary
 
 
 def _summary(values: list[float]) -> dict:
