@@ -65,13 +65,18 @@ def test_figures_are_drawn_from_saved_artifacts_alone(smoke_study, tmp_path, cap
 
 
 def test_ray_backend_gives_the_local_results(smoke_study, tmp_path):
+    """The backend only runs the pipeline function somewhere else, so training alone (--train-only) shows it: the
+    same learner, bit for bit, at every evaluation checkpoint."""
     pytest.importorskip("ray")
     study = study_config("smoke", ['architectures=["predictive"]'])
-    reproduce(tmp_path, study, backend="ray", workers=1, figures=False)
+    reproduce(tmp_path, study, backend="ray", workers=1, train_only=True)
     (spec,) = grid(study)
     ray_run, local_run = tmp_path / "runs" / spec.run_id, smoke_study / "runs" / spec.run_id
     assert local_run.exists()  # same config, same hash
-    assert _tracking(ray_run) == _tracking(local_run)
+    for name in ("eval_0000000.pt", "eval_0000030.pt", "eval_0000060.pt"):
+        a = dict(_tensors(load_checkpoint(ray_run / "checkpoints" / name, kind="evaluation")["learner"]))
+        b = dict(_tensors(load_checkpoint(local_run / "checkpoints" / name, kind="evaluation")["learner"]))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
 
 
 def test_a_folder_holding_another_study_is_refused(tmp_path):
@@ -136,68 +141,6 @@ def test_trials_trained_together_per_process_give_the_runs_trained_alone(smoke_s
         b = dict(_tensors(load_checkpoint(alone / "checkpoints" / name, kind="evaluation")["learner"]))
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
     assert (tmp_path / "runs" / specs[1].run_id / "checkpoints" / "eval_0000060.pt").exists()
-
-
-def _descendants(pid: int) -> set[int]:
-    """Every live process below ``pid`` (from /proc)."""
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    found, todo = set(), [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.add(child)
-            todo.append(child)
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGKILL"])
-def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_results(smoke_study, tmp_path, sig):
-    """Ctrl-C, SIGTERM or kill -9 of `pursuit reproduce` while its workers train: no worker survives it, and the
-    study, run again, gives the uninterrupted study's results."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from pursuit.experiments.study import read_status
-
-    out = tmp_path / "study"
-    proc = subprocess.Popen([sys.executable, "-m", "pursuit.cli", "reproduce", "--out", str(out), "--scale", "smoke",
-                             "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as at a terminal
-    t0 = time.time()
-    while not any(read_status(d).get("iteration", 0) >= 10 for d in out.glob("runs/*")):
-        assert proc.poll() is None and time.time() - t0 < 300, "the study ended or stalled before training"
-        time.sleep(0.05)
-    workers = _descendants(proc.pid)
-    assert workers
-    proc.send_signal(getattr(signal, sig))
-    _, err = proc.communicate(timeout=400)
-    if sig != "SIGKILL":
-        assert proc.returncode == 130, err
-        assert "continue with: pursuit reproduce --out" in err and "Traceback" not in err
-    deadline = time.time() + 60
-    while any(_alive(p) for p in workers) and time.time() < deadline:
-        time.sleep(0.2)
-    assert not [p for p in workers if _alive(p)], "a worker outlived the study"
-    reproduce(out, study_config("smoke"), backend="local", workers=2, figures=False)
-    for spec in grid(study_config("smoke")):
-        assert _tracking(out / "runs" / spec.run_id) == _tracking(smoke_study / "runs" / spec.run_id), spec.run_id
 
 
 def test_study_progress_gives_an_eta_from_measured_rates_and_the_report_path(tmp_path):

@@ -26,6 +26,21 @@ def short_config(*extra) -> RunConfig:
     return apply_overrides(RunConfig(), SHORT + list(extra))
 
 
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """``uninterrupted(*extra, seed=0)``: the folder of ``short_config(*extra)`` with that seed trained without a
+    stop. Each is trained once per module and shared, read-only, by the tests that compare against it."""
+    runs = {}
+
+    def get(*extra, seed=0):
+        if (extra, seed) not in runs:
+            cfg = replace(short_config(*extra), seed=seed)
+            runs[extra, seed] = train(tmp_path_factory.mktemp("uninterrupted") / "run", cfg, progress=False)
+        return runs[extra, seed]
+
+    return get
+
+
 def _tensors(d, prefix=""):
     for k, v in d.items():
         if isinstance(v, dict):
@@ -35,36 +50,35 @@ def _tensors(d, prefix=""):
 
 
 @pytest.mark.parametrize("extra", [(), ("learner.visual_norm.whiten_every=25",)], ids=["default", "whiten_often"])
-def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at):
+def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterrupted):
     """Killed between checkpoints and resumed: the same metrics and final state, bit for bit (also with the whitener
     recomputed several times on either side of the kill)."""
-    cfg = short_config(*extra)
-    train(tmp_path / "a", cfg, progress=False)
+    cfg, a = short_config(*extra), uninterrupted(*extra)
     train_killed_at(train, tmp_path / "b", cfg, progress=False, at=97)  # killed between checkpoints (last one at 80)
     assert not (tmp_path / "b" / "checkpoints" / "eval_0000120.pt").exists()
     train(tmp_path / "b", resume=True, progress=False)
     for name in ("metrics.jsonl",):
-        rows_a = [json.loads(x) for x in (tmp_path / "a" / name).read_text().splitlines()]
+        rows_a = [json.loads(x) for x in (a / name).read_text().splitlines()]
         rows_b = [json.loads(x) for x in (tmp_path / "b" / name).read_text().splitlines()]
         strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]  # noqa: E731
         assert strip(rows_a) == strip(rows_b)
-    a = load_checkpoint(tmp_path / "a" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
-    b = load_checkpoint(tmp_path / "b" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
-    ta, tb = dict(_tensors(a["learner"])), dict(_tensors(b["learner"]))
+    ck_a = load_checkpoint(a / "checkpoints" / "eval_0000120.pt", kind="evaluation")
+    ck_b = load_checkpoint(tmp_path / "b" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
+    ta, tb = dict(_tensors(ck_a["learner"])), dict(_tensors(ck_b["learner"]))
     assert ta.keys() == tb.keys()
     for k in ta:
         assert torch.equal(ta[k], tb[k]), k
-    assert sorted(list_eval_checkpoints(tmp_path / "a")) == [0, 60, 120]
+    assert sorted(list_eval_checkpoints(a)) == [0, 60, 120]
 
 
-def test_metrics_are_finite_and_learning_happens(tmp_path):
-    train(tmp_path / "r", short_config(), progress=False)
-    rows = [json.loads(x) for x in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
+def test_metrics_are_finite_and_learning_happens(uninterrupted):
+    run = uninterrupted()
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(20, 121, 20))
     for r in rows:
         assert all(np.isfinite(v) for v in r.values())
-    first = load_checkpoint(tmp_path / "r" / "checkpoints" / "eval_0000000.pt", kind="evaluation")
-    last = load_checkpoint(tmp_path / "r" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
+    first = load_checkpoint(run / "checkpoints" / "eval_0000000.pt", kind="evaluation")
+    last = load_checkpoint(run / "checkpoints" / "eval_0000120.pt", kind="evaluation")
     assert not torch.equal(first["learner"]["nac"]["theta"], last["learner"]["nac"]["theta"])
 
 
@@ -116,14 +130,16 @@ def _assert_same_checkpoint(a, b, kind):
 
 
 @pytest.mark.parametrize(("groups", "world_processes"), [(1, False), (2, True)], ids=["one-batch", "world-processes"])
-def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, world_processes, train_killed_at):
-    cfgs = [replace(short_config(), seed=seed) for seed in (5, 6)]
+def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, world_processes, train_killed_at,
+                                                           uninterrupted):
+    seeds = (5, 6)
+    cfgs = [replace(short_config(), seed=seed) for seed in seeds]
     together = [tmp_path / "together" / f"t{i}" for i in range(2)]
     kw = dict(progress=False, groups=groups, world_processes=world_processes)
     train_killed_at(train_trials, together, cfgs, at=97, **kw)  # killed between checkpoints (last one at 80)
     train_trials(together, resume=True, **kw)
-    for i, cfg in enumerate(cfgs):
-        alone = train(tmp_path / "alone" / f"t{i}", cfg, progress=False)
+    for i, seed in enumerate(seeds):
+        alone = uninterrupted(seed=seed)
         assert _metrics(together[i]) == _metrics(alone)
         evals = list_eval_checkpoints(alone)
         assert sorted(evals) == sorted(list_eval_checkpoints(together[i])) == [0, 60, 120]

@@ -19,9 +19,7 @@ def train_group(run_dirs: list[str], run_cfgs: list[dict]) -> dict:
     resume points, or a folder not yet created beside one that was) go in separate batches. Top-level and fed
     plain dicts, like :func:`run_pipeline`."""
     import logging
-    import os
 
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     from pursuit.config import from_dict
     from pursuit.learn.run import has_resume, list_eval_checkpoints, load_resume
     from pursuit.learn.train import train_trials

@@ -1,0 +1,111 @@
+"""A study stopped by Ctrl-C, SIGTERM or kill -9 while its workers train: no worker survives it, and the study,
+run again, trains to the uninterrupted study's results.
+
+The stop always lands in training, so these tests train only (``--train-only``) and compare what training wrote,
+bit for bit: every evaluation checkpoint and the metrics. That analyses are cached and resumed from those is
+test_study.py's to show. Two architectures keep both workers busy at the stop."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from pursuit.experiments.study import grid, read_status, study_config
+from pursuit.learn.checkpoint import load_checkpoint
+from pursuit.learn.run import TIMING_KEYS, list_eval_checkpoints
+from pursuit.reproduce import reproduce
+
+TWO_RUNS = 'architectures=["predictive", "sparse_coding"]'
+
+
+@pytest.fixture(scope="module")
+def trained_smoke(tmp_path_factory) -> Path:
+    """The smoke study's grid trained without interruption (no analyses)."""
+    out = tmp_path_factory.mktemp("trained")
+    reproduce(out, study_config("smoke", [TWO_RUNS]), backend="local", workers=2, train_only=True)
+    return out
+
+
+def _tensors(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _tensors(v, f"{prefix}{k}.")
+        elif isinstance(v, torch.Tensor):
+            yield f"{prefix}{k}", v
+
+
+def _trained(run_dir: Path) -> tuple[dict, list]:
+    """Everything training wrote that must not depend on a stop: the learner at each evaluation checkpoint and the
+    metrics without their timings."""
+    learners = {it: dict(_tensors(load_checkpoint(path, kind="evaluation")["learner"]))
+                for it, path in list_eval_checkpoints(run_dir).items()}
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return learners, [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
+
+
+def _same_training(a: Path, b: Path) -> None:
+    (learners_a, rows_a), (learners_b, rows_b) = _trained(a), _trained(b)
+    assert learners_a.keys() == learners_b.keys() and learners_a, (a.name, sorted(learners_a), sorted(learners_b))
+    for it in learners_a:
+        ta, tb = learners_a[it], learners_b[it]
+        assert ta.keys() == tb.keys() and all(torch.equal(ta[k], tb[k]) for k in ta), (a.name, it)
+    assert rows_a == rows_b, a.name
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGKILL"])
+def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_results(trained_smoke, tmp_path, sig):
+    out = tmp_path / "study"
+    proc = subprocess.Popen([sys.executable, "-m", "pursuit.cli", "reproduce", "--out", str(out), "--scale", "smoke",
+                             "--workers", "2", "--train-only", "--set", TWO_RUNS], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as at a terminal
+    t0 = time.time()
+    while not any(read_status(d).get("iteration", 0) >= 10 for d in out.glob("runs/*")):
+        assert proc.poll() is None and time.time() - t0 < 300, "the study ended or stalled before training"
+        time.sleep(0.05)
+    workers = _descendants(proc.pid)
+    assert workers
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=400)
+    if sig != "SIGKILL":
+        assert proc.returncode == 130, err
+        assert "continue with: pursuit reproduce --out" in err and "Traceback" not in err
+    deadline = time.time() + 60
+    while any(_alive(p) for p in workers) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in workers if _alive(p)], "a worker outlived the study"
+    study = study_config("smoke", [TWO_RUNS])
+    reproduce(out, study, backend="local", workers=2, train_only=True)
+    for spec in grid(study):
+        _same_training(out / "runs" / spec.run_id, trained_smoke / "runs" / spec.run_id)
