@@ -101,10 +101,24 @@ def _format_bench(report: dict) -> str:
                 lines.append(f"{section} {name}: unavailable ({row['error']})")
             elif section == "trials":
                 lines += _format_trials(name, row)
+            elif section == "encoder":
+                values = ", ".join(f"{k} {v:.2f}" for k, v in row.items() if isinstance(v, float))
+                lines += [f"{section} {name}: {values}", *_format_gemm_limits(row.get("gemm_limits", {}))]
             else:
                 values = ", ".join(f"{k} {v:.2f}" for k, v in row.items() if isinstance(v, float))
                 lines.append(f"{section} {name}: {values}")
     return "\n".join(lines)
+
+
+def _format_gemm_limits(limits: dict) -> list[str]:
+    """Each part against the GEMMs it runs, then every GEMM shape once with this machine's rate for it."""
+    lines = [f"  {part}: GEMMs {row['gemm_mflop']:.1f} MFLOP, limit {row['limit_ms']:.2f} ms at each shape's best "
+             f"rate, ratio {row['ratio_to_limit']:.2f} (achieved {row['achieved_gflops']:.1f} GFLOP/s)"
+             for part, row in limits.items()]
+    shapes = {(*g["shape"], g["layout"]): g for row in limits.values() for g in row["gemms"]}
+    lines += [f"    GEMM {'x'.join(map(str, shape[:4]))} {shape[4]} (batch x m x k x n, layout): {g['mflop']:.2f} "
+              f"MFLOP, best {g['best_gflops']:.1f}, median {g['median_gflops']:.1f} GFLOP/s" for shape, g in shapes.items()]
+    return lines
 
 
 def _format_trials(backend: str, result: dict) -> list[str]:

@@ -90,6 +90,33 @@ def test_bench_encoder_runs():
                 "sparse_ms", "encoder_ms"):
         assert res[key] > 0
     assert 500 < res["encoder_mflop"] < 1000 and res["ratio_to_matmul"] > 0
+    limits = res["gemm_limits"]
+    assert "reward_ms" not in limits and "patches_ms" not in limits  # no matrix products there
+    stage1 = limits["stage1_projection_ms"]
+    assert [g["shape"] for g in stage1["gemms"]] == [[2, 100, 100, 512]]  # (S, P, d)(d, 2N): one GEMM per scale
+    assert stage1["limit_ms"] > 0 and stage1["ratio_to_limit"] > 0
+
+
+@pytest.mark.parametrize("architecture", ["predictive", "no_prediction"])
+def test_the_counted_arithmetic_is_the_arithmetic_that_runs(architecture):
+    """encoder_flops counts the matrix work from the shapes; the products one learning step dispatches, recorded,
+    add up to the same (the rest of the count is O(D·N) orthonormalisation)."""
+    cfg = pw.EncoderConfig(architecture=architecture)
+    step = cost._bench_parts(cfg, torch.Generator().manual_seed(0), torch.device("cpu"))["encoder_ms"]
+    recorded = sum(g.flops for g in cost.record_gemms(step))
+    assert recorded == pytest.approx(cost.encoder_flops(cfg), rel=0.01)
+
+
+def test_record_gemms_sees_through_matmul_and_keeps_the_layout():
+    a, b = torch.randn(3, 4, 5), torch.randn(5, 6)
+    (mm,) = cost.record_gemms(lambda: a @ b)  # a broadcast matmul runs as one mm
+    assert (mm.batch, mm.m, mm.k, mm.n, mm.layout) == (1, 12, 5, 6, "NN")
+    (bmm,) = cost.record_gemms(lambda: a @ a.transpose(1, 2))  # a Gram matrix: the second factor a transposed view
+    assert (bmm.batch, bmm.m, bmm.k, bmm.n, bmm.layout, bmm.flops) == (3, 4, 5, 4, "NT", 2 * 3 * 4 * 5 * 4)
+    assert cost.record_gemms(lambda: (a * 2).sum()) == []
+    for g in (mm, bmm):
+        rate = cost.gemm_rate(g, n_iter=3)
+        assert rate["best"] >= rate["median"] > 0
 
 
 @pytest.mark.parametrize("architecture, z_dim", [("no_prediction", 198), ("predictive", 99 + 2 * 256)])

@@ -1,14 +1,22 @@
 """Encoder, cost: the arithmetic of one learning iteration of the visual pathway (FLOP, counted from its shapes)
 and its measured time per part, which ``pursuit bench`` sets against this machine's matmul rate.
+
+The limit of each timed part is its own GEMMs, each at the rate this machine reaches for that very shape
+(:func:`record_gemms` records the products a part actually runs; :func:`gemm_rate` times that shape alone): a
+part at ratio 1 would do nothing but its matrix products, each as fast as torch does it in isolation. What a part
+spends beyond that is its elementwise passes, reductions and allocation (docs/speed.md, "The GEMM limit of each part").
 """
 
 from __future__ import annotations
 
+import statistics
 import time
 from dataclasses import replace
-from typing import Any
+from typing import Any, Callable, NamedTuple
 
 import torch
+from torch import Tensor
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from pursuit.encoder import features as feat
 from pursuit.encoder import gassom as gs
@@ -55,6 +63,114 @@ def _time_ms(fn, n_iter: int, device: torch.device) -> float:
         sync()
         times.append(time.perf_counter() - t0)
     return 1e3 * sorted(times)[len(times) // 5]
+
+
+#: the GEMM operators and which of their arguments are the two factors
+_GEMM_FACTORS = {
+    torch.ops.aten.mm.default: (0, 1), torch.ops.aten.addmm.default: (1, 2),
+    torch.ops.aten.bmm.default: (0, 1), torch.ops.aten.baddbmm.default: (1, 2),
+    torch.ops.aten.baddbmm_.default: (1, 2),
+}
+
+class Gemm(NamedTuple):
+    """One matrix product as dispatched: ``batch`` products of (m x k)(k x n), each factor with its strides (the
+    layout decides the rate: a transposed view multiplies as dot products, a contiguous factor does not)."""
+
+    batch: int
+    m: int
+    k: int
+    n: int
+    a_strides: tuple[int, ...]
+    b_strides: tuple[int, ...]
+
+    @property
+    def flops(self) -> int:
+        """2·batch·m·k·n (multiply-add = 2)."""
+        return 2 * self.batch * self.m * self.k * self.n
+
+    @property
+    def layout(self) -> str:
+        """N or T per factor: T where its rows are not contiguous (a transposed view)."""
+        return "".join("N" if st[-1] == 1 else "T" for st in (self.a_strides, self.b_strides))
+
+
+class _GemmRecorder(TorchDispatchMode):
+    """Records every matrix product dispatched while active (after torch's own decomposition, so ``@`` and
+    ``matmul`` appear as the mm/bmm they become)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.gemms: list[Gemm] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func in _GEMM_FACTORS:
+            i, j = _GEMM_FACTORS[func]
+            a, b = args[i], args[j]
+            batch = a.shape[0] if a.dim() == 3 else 1
+            self.gemms.append(Gemm(batch, a.shape[-2], a.shape[-1], b.shape[-1], a.stride(), b.stride()))
+        return func(*args, **(kwargs or {}))
+
+
+def record_gemms(fn: Callable[[], object]) -> list[Gemm]:
+    """The matrix products one call of ``fn()`` runs, in order."""
+    recorder = _GemmRecorder()
+    with recorder:
+        fn()
+    return recorder.gemms
+
+
+def _factor(size: tuple[int, ...], strides: tuple[int, ...], device: torch.device) -> Tensor:
+    """A random tensor of ``size`` laid out with ``strides`` (a view into a buffer just large enough)."""
+    extent = 1 + sum((n - 1) * st for n, st in zip(size, strides))
+    return torch.randn(extent, device=device).as_strided(size, strides)
+
+
+def gemm_rate(gemm: Gemm, n_iter: int = 20, device: str | torch.device = "cpu") -> dict[str, float]:
+    """This machine's float32 rate (GFLOP/s) for one product alone, with its shape and its factors' layout and the
+    caller's threads: ``best`` (fastest call) and ``median`` of ``n_iter`` calls after 3 warm-up calls."""
+    dev = torch.device(device)
+    g = gemm
+    a_size, b_size = ((g.batch, g.m, g.k), (g.batch, g.k, g.n)) if len(g.a_strides) == 3 else ((g.m, g.k), (g.k, g.n))
+    a, b = _factor(a_size, g.a_strides, dev), _factor(b_size, g.b_strides, dev)
+    product = torch.bmm if a.dim() == 3 else torch.mm
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    for _ in range(3):
+        product(a, b)
+    times = []
+    for _ in range(n_iter):
+        sync()
+        t0 = time.perf_counter()
+        product(a, b)
+        sync()
+        times.append(time.perf_counter() - t0)
+    return {"best": g.flops / min(times) / 1e9, "median": g.flops / statistics.median(times) / 1e9}
+
+
+def gemm_limits(parts: dict[str, Callable[[], object]], times_ms: dict[str, float], n_iter: int = 20,
+                device: str | torch.device = "cpu") -> dict[str, dict[str, Any]]:
+    """For each part with matrix products: its GEMMs with this machine's rate for each shape, its limit (the sum
+    over its GEMMs of FLOP / best rate) and its measured time against that limit.
+
+    Returns {part: {"gemms": [{"shape", "layout", "mflop", "best_gflops", "median_gflops"}], "gemm_mflop", "limit_ms",
+    "ratio_to_limit", "achieved_gflops"}} (achieved: the part's GEMM FLOP over its measured time)."""
+    rates: dict[Gemm, dict[str, float]] = {}
+    out = {}
+    for name, fn in parts.items():
+        gemms = record_gemms(fn)
+        if not gemms:
+            continue
+        for g in gemms:
+            if g not in rates:
+                rates[g] = gemm_rate(g, n_iter, device)
+        mflop = sum(g.flops for g in gemms) / 1e6
+        limit_ms = sum(g.flops / 1e9 / rates[g]["best"] for g in gemms) * 1e3
+        out[name] = {
+            "gemms": [{"shape": [g.batch, g.m, g.k, g.n], "layout": g.layout, "mflop": g.flops / 1e6,
+                       "best_gflops": rates[g]["best"], "median_gflops": rates[g]["median"]} for g in gemms],
+            "gemm_mflop": mflop, "limit_ms": limit_ms, "ratio_to_limit": times_ms[name] / limit_ms,
+            "achieved_gflops": mflop / times_ms[name],
+        }
+    return out
 
 
 def _learning_state(cfg: EncoderConfig, gen: torch.Generator, device: torch.device) -> EncoderState:
@@ -119,11 +235,13 @@ def bench_encoder(cfg: EncoderConfig, n_iter: int = 30, device: str | torch.devi
     ``stage2_encode_ms`` (whitening + projection + HMM, predictive input), ``stage2_update_ms`` (basis +
     transition update), ``sparse_ms`` (sparse coder step), ``encoder_ms`` (``encode_step`` of
     ``cfg.architecture``), ``encoder_mflop``, ``matmul_gflops`` and ``ratio_to_matmul`` (encoder time divided by
-    the time its arithmetic takes at the measured matmul rate). Uses the caller's torch thread setting.
+    the time its arithmetic takes at the measured matmul rate), and ``gemm_limits``: per part, the limit of its own
+    GEMMs at this machine's rate for each shape (:func:`gemm_limits`). Uses the caller's torch thread setting.
     """
     dev = torch.device(device)
     parts = _bench_parts(cfg, torch.Generator(device=dev).manual_seed(0), dev)
-    res = {name: _time_ms(fn, n_iter, dev) for name, fn in parts.items()}
+    res: dict[str, Any] = {name: _time_ms(fn, n_iter, dev) for name, fn in parts.items()}
+    res["gemm_limits"] = gemm_limits(parts, res, max(n_iter, 5), dev)
     res["encoder_mflop"] = encoder_flops(cfg) / 1e6
     res["matmul_gflops"] = matmul_gflops(dev)
     res["ratio_to_matmul"] = res["encoder_ms"] / (res["encoder_mflop"] / res["matmul_gflops"])
