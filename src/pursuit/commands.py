@@ -281,6 +281,16 @@ def _format_eval(out: dict) -> str:
     return "\n".join(lines)
 
 
+def _threads_of_run(run: str | Path) -> None:
+    """Run torch with the run's own ``train.threads``, as its training did, so that analyses run side by side
+    never oversubscribe the cores."""
+    import torch
+
+    from pursuit.learn.run_config import resolve_config
+
+    torch.set_num_threads(resolve_config(str(Path(run) / "config.toml"), []).train.threads)
+
+
 def cmd_stage2(args) -> int:
     from pathlib import Path
 
@@ -290,6 +300,7 @@ def cmd_stage2(args) -> int:
     checkpoints = list_eval_checkpoints(args.run)
     if not checkpoints:
         raise ConfigError(f"{args.run} holds no evaluation checkpoints (checkpoints/eval_*.pt)")
+    _threads_of_run(args.run)
     it = args.checkpoint if args.checkpoint is not None else max(checkpoints)
     if it not in checkpoints:
         raise ConfigError(f"no checkpoint at iteration {it}; available: {sorted(checkpoints)}")
@@ -303,6 +314,8 @@ def cmd_stage2(args) -> int:
 def cmd_diagnose(args) -> int:
     from pursuit.experiments.controller_diagnostics import diagnose, format_report
 
+    if (Path(args.run) / "config.toml").exists():  # else diagnose names what is missing
+        _threads_of_run(args.run)
     out = diagnose(args.run, features=not args.no_features, iteration=args.checkpoint)
     print(json.dumps(out, indent=1) if args.json else format_report(out))
     return 0

@@ -29,3 +29,20 @@ def test_diagnose_windows_only(tmp_path):
     assert [w["gain_pan"] for w in out["windows"]] == [0.0, 0.1, 0.2, 0.30000000000000004]
     assert np.isnan(out["windows"][0]["logit_sd_visual"])  # a column the run did not log
     assert (tmp_path / "diagnostics.png").stat().st_size > 0 and "2000" in format_report(out)
+
+
+def test_diagnose_runs_with_the_runs_own_thread_count(tmp_path):
+    """Analyses side by side must not oversubscribe the cores: the command takes train.threads from the run."""
+    import torch
+
+    from pursuit.cli import main
+
+    (tmp_path / "config.toml").write_text("[train]\nthreads = 1\n")
+    (tmp_path / "metrics.jsonl").write_text(json.dumps({"iteration": 500, "session_type": 1, "rmse": 0.5}) + "\n")
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert main(["diagnose", str(tmp_path), "--no-features"]) == 0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(threads)
