@@ -65,8 +65,17 @@ def test_orientation_kl():
     assert dg.orientation_kl(torch.full((50,), 10.0)) == pytest.approx(math.log(12))
 
 
-def test_live_entropy_switch():
-    assert dg.live_nodes(torch.tensor([[0, 3], [3, 5]]), 16) == 3
-    assert dg.posterior_entropy(torch.full((4, 8), 1 / 8)) == pytest.approx(math.log(8), rel=1e-6)
-    assert dg.posterior_entropy(torch.eye(5)) == pytest.approx(0.0, abs=1e-6)
-    assert dg.switch_rate(torch.tensor([1, 2, 3, 4]), torch.tensor([1, 2, 0, 0])) == 0.5
+def test_kl_from_uniform_by_hand():
+    assert dg.kl_from_uniform(torch.tensor([0, 1, 2, 3]), 4) == pytest.approx(0.0, abs=1e-12)
+    assert dg.kl_from_uniform(torch.tensor([0, 0, 1, 1]), 4) == pytest.approx(math.log(2))
+    assert dg.kl_from_uniform(torch.tensor([0, 0, 0, 1]), 2) == pytest.approx(0.75 * math.log(1.5) + 0.25 * math.log(0.5))
+
+
+def test_mean_overlap_is_the_mean_over_distinct_pairs_per_leading_index():
+    bases = torch.linalg.qr(torch.randn(2, 16, 30, 2, generator=torch.Generator().manual_seed(3)))[0]
+    per_scale = dg.mean_overlap(bases)
+    assert per_scale.shape == (2,)
+    for s in range(2):
+        ov = dg.pair_overlaps(bases[s])
+        iu = torch.triu_indices(16, 16, offset=1)
+        assert per_scale[s].item() == pytest.approx(ov[iu[0], iu[1]].mean().item(), rel=1e-5)

@@ -4,6 +4,7 @@ import torch
 
 from pursuit.encoder import gassom as gs
 from pursuit.encoder import stage2 as s2
+from pursuit.encoder.diagnostics import mean_overlap
 from pursuit.encoder.patches import extract_patches
 
 from .gratings import gabor_stage1, grating_windows
@@ -22,7 +23,7 @@ def _run(cfg: s2.Stage2Config, iters: int = 300, n1: int = 64, batch: int = 2):
         if it == iters - 101:
             _, st = s2.reset_window(st)
     live, _ = s2.reset_window(st)
-    return live, s2.mean_overlap(st.gassom.bases), st
+    return live, mean_overlap(st.gassom.bases), st
 
 
 def test_recipe_stays_non_collapsed_on_gratings():
@@ -52,15 +53,6 @@ def test_phases_and_resets():
     st = s2.reset_streams(s2.replace(st, fresh=torch.zeros(2, 2, dtype=torch.bool)), torch.tensor([False, True]))
     assert st.fresh.tolist() == [[False, False], [True, True]]  # a (B,) env mask breaks every scale of the env
     assert out.posterior.shape == (2, 2, 5, 4) and torch.allclose(out.posterior.sum(-1), torch.ones(2, 2, 5))
-
-
-def test_overlap_matches_diagnostics_module():
-    from pursuit.encoder import diagnostics
-
-    bases = gs.init_state(gs.GassomConfig(n_nodes=16, dim=30), 2, torch.Generator().manual_seed(3)).bases
-    ours = s2.mean_overlap(bases)
-    for s in range(2):
-        assert abs(ours[s].item() - diagnostics.mean_overlap(bases[s])) < 1e-5
 
 
 def test_folded_whitening_is_exact():

@@ -74,10 +74,7 @@ def test_grating_pairs_convert_deg_to_px_per_scale():
 
 
 # ------------------------------------------------------------------------------------------- statistics
-def test_orientation_kl_and_velocity_variance_by_hand():
-    assert tu.orientation_kl(np.array([0, 1, 2, 3]), 4) == pytest.approx(0.0, abs=1e-12)
-    assert tu.orientation_kl(np.array([0, 0, 1, 1]), 4) == pytest.approx(math.log(2))
-    assert tu.orientation_kl(np.array([0, 0, 0, 1]), 2) == pytest.approx(0.75 * math.log(1.5) + 0.25 * math.log(0.5))
+def test_velocity_variance_by_hand():
     assert tu.velocity_variance(np.array([-1.0, 0.0, 1.0, 2.0])) == pytest.approx(1.25)
 
 

@@ -1,8 +1,9 @@
 """GASSOM health diagnostics (encoder layer; used by stage-1 acceptance, stage-2 monitoring and reports).
 
 docs/tuning.md §0, §9.2, §10: subspace overlap, trace concentration of Σ_n B_n B_nᵀ, per-node orientation, spatial
-frequency and quadrature phase (2-D DFT peak of the 10×10 basis vectors), orientation KL from uniform, live
-nodes, posterior entropy and winner-switch rate. All vectorised over nodes; inputs are torch tensors.
+frequency and quadrature phase (2-D DFT peak of the 10×10 basis vectors) and orientation KL from uniform. All
+vectorised over nodes; inputs are torch tensors. The posterior entropy, winner switches and live nodes of stage 2
+are counted inside its step (``stage2._diagnostics``, ``stage2.take_live``).
 
 Basis vectors are images flattened row-major (y, x), as ``stage1.patches`` builds them. Orientation is the
 direction of the wave vector (fx, fy), in degrees in [0, 180), with x along columns and y along rows.
@@ -26,12 +27,16 @@ def pair_overlaps(bases: Tensor) -> Tensor:
     return g.pow(2).sum((1, 3)) / k
 
 
-def mean_overlap(bases: Tensor) -> float:
-    """Mean of :func:`pair_overlaps` over distinct pairs i < j. bases (N,D,K)."""
-    ov = pair_overlaps(bases)
-    n = ov.shape[0]
-    iu = torch.triu_indices(n, n, offset=1)
-    return float(ov[iu[0], iu[1]].mean())
+def mean_overlap(bases: Tensor) -> Tensor:
+    """Mean of :func:`pair_overlaps` over node pairs i != j: (...,N,D,K) -> (...), e.g. per scale.
+
+    Random K-dim pairs in D dims give ~K/D (docs/tuning.md §9.2). One (NK x D)(D x NK) product per leading index:
+    call it for logging, not every iteration."""
+    *lead, n, d, k = bases.shape
+    rows = bases.transpose(-1, -2).reshape(-1, n * k, d)
+    gram = (rows @ rows.transpose(1, 2)).view(-1, n, k, n, k).square().sum(dim=(2, 4)) / k  # (L,N,N)
+    off = gram.sum(dim=(1, 2)) - gram.diagonal(dim1=1, dim2=2).sum(-1)
+    return (off / (n * (n - 1))).reshape(lead)
 
 
 def trace_share(bases: Tensor, tops: tuple[int, ...] = (2, 10)) -> dict[int, float]:
@@ -85,8 +90,12 @@ def orientation_kl(orientation_deg: Tensor, n_bins: int = 12) -> float:
     """KL(p‖uniform) in nats of the orientation histogram (n_bins over [0,180)); 0 = uniform, log(n_bins) max.
 
     A finite set quantises orientations, so even a uniform set of 256 scores about 0.02."""
-    bins = (orientation_deg / (180.0 / n_bins)).long().clamp(0, n_bins - 1)
-    p = torch.bincount(bins, minlength=n_bins).to(torch.float64)
+    return kl_from_uniform((orientation_deg / (180.0 / n_bins)).long().clamp(0, n_bins - 1), n_bins)
+
+
+def kl_from_uniform(bin_idx: Tensor, n_bins: int) -> float:
+    """KL(p‖uniform) in nats of the histogram of integer bin indices (any shape) over ``n_bins`` bins."""
+    p = torch.bincount(torch.as_tensor(bin_idx).reshape(-1).long(), minlength=n_bins).to(torch.float64)
     p = p / p.sum()
     nz = p > 0
     return float((p[nz] * (p[nz] * n_bins).log()).sum())
@@ -97,29 +106,13 @@ def phase_fraction(phase_deg: Tensor, low: float = 60.0, high: float = 120.0) ->
     return float(((phase_deg >= low) & (phase_deg <= high)).to(torch.float64).mean())
 
 
-def live_nodes(winners: Tensor, n_nodes: int) -> int:
-    """Number of nodes that won at least once; winners: int tensor of node indices, any shape (a window)."""
-    return int((torch.bincount(winners.reshape(-1), minlength=n_nodes) > 0).sum())
-
-
-def posterior_entropy(posterior: Tensor) -> float:
-    """Mean entropy (nats) of posteriors (...,N); log N = flat, 0 = certain."""
-    p = posterior.clamp_min(1e-30)
-    return float(-(posterior * p.log()).sum(-1).mean())
-
-
-def switch_rate(winners: Tensor, prev_winners: Tensor) -> float:
-    """Fraction of streams whose winner changed between consecutive steps (same shapes, any)."""
-    return float((winners != prev_winners).to(torch.float64).mean())
-
-
 def scale_report(bases: Tensor, patch_px: int = 10) -> dict[str, float]:
     """Stage-1 acceptance numbers (docs/tuning.md §0, §10.1) for one scale's bases (N,D,K)."""
     pk = dft_peaks(bases, patch_px)
     sf = pk["sf"]
     share = trace_share(bases)
     return {
-        "overlap": mean_overlap(bases),
+        "overlap": float(mean_overlap(bases)),
         "top2_share": share[2],
         "top10_share": share[10],
         "orientation_kl": orientation_kl(pk["orientation_deg"]),
@@ -171,14 +164,12 @@ __all__ = [
     "accepts",
     "dft_peaks",
     "gabor_pair",
-    "live_nodes",
+    "kl_from_uniform",
     "mean_overlap",
     "orientation_kl",
     "pair_overlaps",
     "phase_fraction",
-    "posterior_entropy",
     "scale_report",
     "stage1_report",
-    "switch_rate",
     "trace_share",
 ]

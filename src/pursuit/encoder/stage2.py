@@ -24,6 +24,7 @@ from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
 from pursuit.encoder import gassom
+from pursuit.encoder.diagnostics import mean_overlap
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -279,18 +280,6 @@ def reset_window(st: Stage2State) -> tuple[Tensor, Stage2State]:
     return live, replace(st, win_counts=torch.zeros_like(st.win_counts))
 
 
-def mean_overlap(bases: Tensor) -> Tensor:
-    """Mean pairwise subspace overlap |B_iᵀB_j|²_F / K over node pairs i != j, per scale: (S,M,D,K) -> (S,).
-
-    0 for orthogonal subspaces, 1 for identical ones; random 2-D pairs in D dims give ~K/D (docs/tuning.md §9.2).
-    Costs one (MK x D)(D x MK) product per scale, so call it for logging, not every iteration.
-    """
-    s, m, d, k = bases.shape
-    flat = bases.permute(0, 1, 3, 2).reshape(s, m * k, d)
-    gram = (flat @ flat.transpose(1, 2)).view(s, m, k, m, k).square().sum(dim=(2, 4)) / k  # (S,M,M)
-    off = gram.sum(dim=(1, 2)) - gram.diagonal(dim1=1, dim2=2).sum(-1)
-    return off / (m * (m - 1))
-
 
 def stage2_report(cfg: Stage2Config, st: Stage2State) -> dict[str, Tensor | str]:
     """Health numbers for logging (docs/tuning.md §0 item 2, §6 item 6): overlap (S,), live nodes since the last
@@ -316,7 +305,7 @@ def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened
 
 
 __all__ = [
-    "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "mean_overlap", "phase",
+    "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "phase",
     "prepare_input", "reset_streams", "reset_window", "stage2_flops", "stage2_input", "stage2_report", "stage2_step",
     "whitening_matrix",
 ]

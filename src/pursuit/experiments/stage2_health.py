@@ -19,6 +19,7 @@ import torch
 
 from pursuit.encoder import pathway
 from pursuit.encoder import stage2 as s2
+from pursuit.encoder.diagnostics import mean_overlap
 from pursuit.learn.evaluate import frozen_learner_config
 from pursuit.learn.loop import learner_step, observation_tensors
 from pursuit.world.schedule import session_type
@@ -40,7 +41,7 @@ def stage2_health(run_cfg: Any, learner_state: Any) -> dict[str, Any]:
     bases = st.gassom.bases  # (S,M,D,2): overlaps are invariant to the span form's isometric lift
     c2 = pathway.stage2_config(run_cfg.learner.encoder)
     return {
-        "overlap": [float(v) for v in s2.mean_overlap(bases)],
+        "overlap": [float(v) for v in mean_overlap(bases)],
         "random_overlap": bases.shape[-1] / bases.shape[2],
         "phase": s2.phase(c2, st), "learn_step": int(st.gassom.step[0]), "stage2_it": int(st.it),
     }

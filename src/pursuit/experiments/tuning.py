@@ -32,6 +32,7 @@ from pursuit.encoder import features as feat
 from pursuit.encoder import gassom as gs
 from pursuit.encoder import pathway
 from pursuit.encoder import stage2 as s2
+from pursuit.encoder.diagnostics import kl_from_uniform
 from pursuit.encoder.patches import PATCH_PX, normalise_patches
 from pursuit.senses.proprio import proprioception, start_readings
 
@@ -166,13 +167,6 @@ def grating_responses(run_cfg: Any, learner: Any, cfg: GratingConfig = GratingCo
 
 
 # ------------------------------------------------------------------------------------------------ statistics
-def orientation_kl(orientation_idx: np.ndarray, n_bins: int) -> float:
-    """KL(p ‖ uniform) in nats of the histogram of integer orientation bins (M,) over ``n_bins`` bins."""
-    p = np.bincount(np.asarray(orientation_idx, dtype=np.int64), minlength=n_bins) / len(orientation_idx)
-    nz = p > 0
-    return float(np.sum(p[nz] * np.log(p[nz] * n_bins)))
-
-
 def velocity_variance(v_pref: np.ndarray) -> float:
     """Population variance (ddof = 0) of the preferred velocities, (deg/sample)²."""
     return float(np.var(np.asarray(v_pref, dtype=np.float64)))
@@ -216,7 +210,7 @@ def summarise(prefs: dict[str, np.ndarray], cfg: GratingConfig) -> dict[str, flo
     v = prefs["velocity_deg"]
     return {
         "velocity_variance": velocity_variance(v),
-        "orientation_kl": orientation_kl(prefs["orientation_idx"], cfg.n_orientations),
+        "orientation_kl": kl_from_uniform(torch.as_tensor(prefs["orientation_idx"]), cfg.n_orientations),
         "orientation_kl_bins": cfg.n_orientations,
         "mean_dsi": float(np.mean(prefs["dsi"])),
         "frac_abs_v_le_0.25": float(np.mean(np.abs(v) <= 0.25 + 1e-9)),
@@ -314,6 +308,6 @@ def plot_tuning(result: dict[str, Any], out_png: str | Path) -> list[Path]:
 
 __all__ = [
     "GratingConfig", "grating_frames", "grating_grid", "grating_pairs", "grating_responses", "grating_tuning",
-    "orientation_kl", "plot_tuning", "preferences", "stage2_energy", "still_predictor_input", "summarise", "unaliased_mask",
+    "plot_tuning", "preferences", "stage2_energy", "still_predictor_input", "summarise", "unaliased_mask",
     "velocity_variance", "write_preferences_csv",
 ]
