@@ -4,6 +4,7 @@ what each gives alone, through the warm-up, burn-in and learning phases and with
 import pytest
 import torch
 
+from pursuit.encoder import gassom as gs
 from pursuit.encoder import pathway as pw
 from pursuit.encoder import stage2 as s2
 
@@ -67,3 +68,18 @@ def test_stack_refuses_trials_at_different_iterations():
         pw.stack_trials([a, b])
     with pytest.raises(ValueError, match="holds 2 trial"):
         pw.encode_step(cfg, pw.stack_trials([b, b]), grating_windows(1, g)[0], torch.zeros(1, 12))
+
+
+def test_every_state_field_declares_how_trials_are_held(monkeypatch):
+    """A field added to a state without a layout must fail loudly, not be stacked along a guessed axis."""
+    from dataclasses import fields
+
+    nested = {pw.EncoderState: {"stage1", "predictor", "stage2", "sparse"}, s2.Stage2State: {"gassom"}}
+    for cls, layout in pw._TRIAL_LAYOUT.items():
+        assert set(layout) | nested.get(cls, set()) == {f.name for f in fields(cls)}, cls.__name__
+    g = torch.Generator().manual_seed(0)
+    state = pw.init_encoder(pw.EncoderConfig(), g, "cpu", gs.init_state(gs.GassomConfig(), 2, g))
+    monkeypatch.setitem(pw._TRIAL_LAYOUT, pw.EncoderState, {k: v for k, v in pw._TRIAL_LAYOUT[pw.EncoderState].items()
+                                                            if k != "x_prev"})
+    with pytest.raises(TypeError, match="EncoderState.x_prev has no trial layout"):
+        pw.stack_trials([state, state])

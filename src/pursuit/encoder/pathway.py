@@ -306,19 +306,30 @@ def load_state(d: dict[str, Any], device: str | torch.device | None = None) -> E
     return st
 
 
-# Trials along the scale axis (module docstring). Each field is held either along a folded axis, N_SCALES entries
-# per trial ("scale", with the axis), along a trial axis, one entry per trial ("trial"), or shared by all trials
-# (counters that advance in lock step, and the empty placeholders of unused parts).
+# Trials along the scale axis (module docstring). Each tensor field is held either along a folded axis, N_SCALES
+# entries per trial ("scale", with the axis), along a trial axis, one entry per trial ("trial"), or shared by all
+# trials (counters that advance in lock step). Every field is declared: a new one without a layout is an error,
+# not a silent guess. Nested states are stacked field by field themselves; empty placeholders are shared.
+_SCALE = ("scale", 0)
 _TRIAL_LAYOUT: dict[type, dict[str, tuple[str, int]]] = {
-    EncoderState: {"p_prev": ("scale", 1), "x_prev": ("scale", 1), "fresh": ("trial", 0), "it": ("shared", 0)},
-    s2.Stage2State: {"belief": ("scale", 1), "fresh": ("scale", 1), "it": ("shared", 0)},
+    EncoderState: {"p_prev": ("scale", 1), "x_prev": ("scale", 1), "fresh": ("trial", 0), "it": ("shared", 0),
+                   "stage2_lift": _SCALE},
+    s2.Stage2State: {"belief": ("scale", 1), "fresh": ("scale", 1), "it": ("shared", 0), "cov": _SCALE,
+                     "cov_count": _SCALE, "in_map": _SCALE, "whitener": _SCALE, "win_counts": _SCALE},
+    gs.GassomState: dict.fromkeys(("bases", "log_trans", "trans_stats", "step"), _SCALE),
+    pred.PredictorState: dict.fromkeys(("w1", "b1", "w2", "b2", "step"), _SCALE),
+    sc.SparseState: dict.fromkeys(("dictionary", "step"), _SCALE),
 }
 
 
 def _layout(obj: Any, name: str, value: Tensor) -> tuple[str, int]:
     if value.numel() == 0:
         return "shared", 0
-    return _TRIAL_LAYOUT.get(type(obj), {}).get(name, ("scale", 0))
+    try:
+        return _TRIAL_LAYOUT[type(obj)][name]
+    except KeyError:
+        raise TypeError(f"{type(obj).__name__}.{name} has no trial layout: declare how trials are held in it in "
+                        "encoder/pathway.py _TRIAL_LAYOUT") from None
 
 
 def stack_trials(states: list[Any]) -> Any:
