@@ -48,10 +48,8 @@ def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
     return f
 
 
-def _time_ms(fn, n_iter: int, device: torch.device) -> float:
-    """Wall time of ``fn()`` in ms: the 20th percentile over ``n_iter`` calls after 3 warm-up calls (robust to
-    other processes on a shared machine, where the median mostly measures contention)."""
-
+def _call_times(fn, n_iter: int, device: torch.device) -> list[float]:
+    """Wall times (s) of ``n_iter`` calls of ``fn()`` after 3 warm-up calls, sorted (synchronised on a GPU)."""
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     for _ in range(3):
         fn()
@@ -62,7 +60,14 @@ def _time_ms(fn, n_iter: int, device: torch.device) -> float:
         fn()
         sync()
         times.append(time.perf_counter() - t0)
-    return 1e3 * sorted(times)[len(times) // 5]
+    return sorted(times)
+
+
+def _time_ms(fn, n_iter: int, device: torch.device) -> float:
+    """Wall time of ``fn()`` in ms: the 20th percentile over ``n_iter`` calls after 3 warm-up calls (robust to
+    other processes on a shared machine, where the median mostly measures contention)."""
+    times = _call_times(fn, n_iter, device)
+    return 1e3 * times[len(times) // 5]
 
 
 #: the GEMM operators and which of their arguments are the two factors
@@ -71,6 +76,7 @@ _GEMM_FACTORS = {
     torch.ops.aten.bmm.default: (0, 1), torch.ops.aten.baddbmm.default: (1, 2),
     torch.ops.aten.baddbmm_.default: (1, 2),
 }
+
 
 class Gemm(NamedTuple):
     """One matrix product as dispatched: ``batch`` products of (m x k)(k x n), each factor with its strides (the
@@ -129,21 +135,13 @@ def gemm_rate(gemm: Gemm, n_iter: int = 20, device: str | torch.device = "cpu") 
     """This machine's float32 rate (GFLOP/s) for one product alone, with its shape and its factors' layout and the
     caller's threads: ``best`` (fastest call) and ``median`` of ``n_iter`` calls after 3 warm-up calls."""
     dev = torch.device(device)
-    g = gemm
-    a_size, b_size = ((g.batch, g.m, g.k), (g.batch, g.k, g.n)) if len(g.a_strides) == 3 else ((g.m, g.k), (g.k, g.n))
-    a, b = _factor(a_size, g.a_strides, dev), _factor(b_size, g.b_strides, dev)
-    product = torch.bmm if a.dim() == 3 else torch.mm
-    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
-    for _ in range(3):
-        product(a, b)
-    times = []
-    for _ in range(n_iter):
-        sync()
-        t0 = time.perf_counter()
-        product(a, b)
-        sync()
-        times.append(time.perf_counter() - t0)
-    return {"best": g.flops / min(times) / 1e9, "median": g.flops / statistics.median(times) / 1e9}
+    batched = len(gemm.a_strides) == 3
+    lead = (gemm.batch,) if batched else ()
+    a = _factor((*lead, gemm.m, gemm.k), gemm.a_strides, dev)
+    b = _factor((*lead, gemm.k, gemm.n), gemm.b_strides, dev)
+    product = torch.bmm if batched else torch.mm
+    times = _call_times(lambda: product(a, b), n_iter, dev)
+    return {"best": gemm.flops / times[0] / 1e9, "median": gemm.flops / statistics.median(times) / 1e9}
 
 
 def gemm_limits(parts: dict[str, Callable[[], object]], times_ms: dict[str, float], n_iter: int = 20,
