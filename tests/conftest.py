@@ -1,6 +1,13 @@
 """Fixtures for every test folder."""
 
+import json
+from pathlib import Path
+
 import pytest
+import torch
+
+from pursuit.learn.checkpoint import load_checkpoint
+from pursuit.learn.run import TIMING_KEYS
 
 
 class Killed(Exception):
@@ -20,3 +27,33 @@ def train_killed_at():
             train_fn(*args, callback=kill, **kw)
 
     return run
+
+
+def _tensors(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _tensors(v, f"{prefix}{k}.")
+        elif isinstance(v, torch.Tensor):
+            yield prefix + k, v
+
+
+@pytest.fixture
+def learner_diff():
+    """``learner_diff(a, b, kind="evaluation")``: the names of the learner tensors that differ between two
+    checkpoint files (bit for bit), or that only one holds; [] when they hold the same learner."""
+    def diff(a, b, kind: str = "evaluation") -> list[str]:
+        ta, tb = (dict(_tensors(load_checkpoint(p, kind=kind)["learner"])) for p in (a, b))
+        return sorted((ta.keys() ^ tb.keys()) | {k for k in ta.keys() & tb.keys() if not torch.equal(ta[k], tb[k])})
+
+    return diff
+
+
+@pytest.fixture
+def run_metrics():
+    """``run_metrics(run_dir)``: the run's metrics rows without the timings, which measure the machine, not the
+    run; two runs that learnt the same give equal lists."""
+    def rows(run_dir) -> list[dict]:
+        lines = (Path(run_dir) / "metrics.jsonl").read_text().splitlines()
+        return [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in lines]
+
+    return rows

@@ -101,12 +101,10 @@ def _format_bench(report: dict) -> str:
                 lines.append(f"{section} {name}: unavailable ({row['error']})")
             elif section == "trials":
                 lines += _format_trials(name, row)
-            elif section == "encoder":
-                values = ", ".join(f"{k} {v:.2f}" for k, v in row.items() if isinstance(v, float))
-                lines += [f"{section} {name}: {values}", *_format_gemm_limits(row.get("gemm_limits", {}))]
             else:
                 values = ", ".join(f"{k} {v:.2f}" for k, v in row.items() if isinstance(v, float))
                 lines.append(f"{section} {name}: {values}")
+                lines += _format_gemm_limits(row.get("gemm_limits", {}))  # encoder rows only
     return "\n".join(lines)
 
 

@@ -5,12 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from pursuit.cli import main
 from pursuit.config import ConfigError
 from pursuit.experiments.study import config_hash, grid, study_config
-from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.reports.figures import FIGURES
 from pursuit.reproduce import prepare_study, reproduce
 
@@ -20,14 +18,6 @@ def smoke_study(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("study")
     reproduce(out, study_config("smoke"), backend="local", workers=2)
     return out
-
-
-def _tensors(d: dict, prefix: str = ""):
-    for k, v in d.items():
-        if isinstance(v, dict):
-            yield from _tensors(v, f"{prefix}{k}.")
-        elif isinstance(v, torch.Tensor):
-            yield f"{prefix}{k}", v
 
 
 def _tracking(run_dir: Path) -> dict:
@@ -64,7 +54,7 @@ def test_figures_are_drawn_from_saved_artifacts_alone(smoke_study, tmp_path, cap
     assert main(["figure", "fig99", *runs, "--out", str(tmp_path)]) == 2
 
 
-def test_ray_backend_gives_the_local_results(smoke_study, tmp_path):
+def test_ray_backend_gives_the_local_results(smoke_study, tmp_path, learner_diff):
     """The backend only runs the pipeline function somewhere else, so training alone (--train-only) shows it: the
     same learner, bit for bit, at every evaluation checkpoint."""
     pytest.importorskip("ray")
@@ -74,9 +64,7 @@ def test_ray_backend_gives_the_local_results(smoke_study, tmp_path):
     ray_run, local_run = tmp_path / "runs" / spec.run_id, smoke_study / "runs" / spec.run_id
     assert local_run.exists()  # same config, same hash
     for name in ("eval_0000000.pt", "eval_0000030.pt", "eval_0000060.pt"):
-        a = dict(_tensors(load_checkpoint(ray_run / "checkpoints" / name, kind="evaluation")["learner"]))
-        b = dict(_tensors(load_checkpoint(local_run / "checkpoints" / name, kind="evaluation")["learner"]))
-        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
+        assert learner_diff(ray_run / "checkpoints" / name, local_run / "checkpoints" / name) == [], name
 
 
 def test_a_folder_holding_another_study_is_refused(tmp_path):
@@ -130,16 +118,14 @@ def test_a_run_killed_mid_training_resumes_to_the_same_results(smoke_study, tmp_
     assert _tracking(run_dir) == _tracking(run_folder(smoke_study, spec))
 
 
-def test_trials_trained_together_per_process_give_the_runs_trained_alone(smoke_study, tmp_path):
+def test_trials_trained_together_per_process_give_the_runs_trained_alone(smoke_study, tmp_path, learner_diff):
     study = study_config("smoke", ['architectures=["predictive"]', "trials=2", "trials_per_process=2"])
     reproduce(tmp_path, study, backend="local", workers=1, train_only=True)
     specs = grid(study)
     alone = smoke_study / "runs" / specs[0].run_id  # trial 0 has the smoke study's config, so its folder name
     together = tmp_path / "runs" / specs[0].run_id
     for name in ("eval_0000000.pt", "eval_0000030.pt", "eval_0000060.pt"):
-        a = dict(_tensors(load_checkpoint(together / "checkpoints" / name, kind="evaluation")["learner"]))
-        b = dict(_tensors(load_checkpoint(alone / "checkpoints" / name, kind="evaluation")["learner"]))
-        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
+        assert learner_diff(together / "checkpoints" / name, alone / "checkpoints" / name) == [], name
     assert (tmp_path / "runs" / specs[1].run_id / "checkpoints" / "eval_0000060.pt").exists()
 
 

@@ -5,7 +5,6 @@ The stop always lands in training, so these tests train only (``--train-only``) 
 bit for bit: every evaluation checkpoint and the metrics. That analyses are cached and resumed from those is
 test_study.py's to show. Two architectures keep both workers busy at the stop."""
 
-import json
 import os
 import signal
 import subprocess
@@ -14,11 +13,9 @@ import time
 from pathlib import Path
 
 import pytest
-import torch
 
 from pursuit.experiments.study import grid, read_status, study_config
-from pursuit.learn.checkpoint import load_checkpoint
-from pursuit.learn.run import TIMING_KEYS, list_eval_checkpoints
+from pursuit.learn.run import list_eval_checkpoints
 from pursuit.reproduce import reproduce
 
 TWO_RUNS = 'architectures=["predictive", "sparse_coding"]'
@@ -32,30 +29,14 @@ def trained_smoke(tmp_path_factory) -> Path:
     return out
 
 
-def _tensors(d: dict, prefix: str = ""):
-    for k, v in d.items():
-        if isinstance(v, dict):
-            yield from _tensors(v, f"{prefix}{k}.")
-        elif isinstance(v, torch.Tensor):
-            yield f"{prefix}{k}", v
-
-
-def _trained(run_dir: Path) -> tuple[dict, list]:
-    """Everything training wrote that must not depend on a stop: the learner at each evaluation checkpoint and the
-    metrics without their timings."""
-    learners = {it: dict(_tensors(load_checkpoint(path, kind="evaluation")["learner"]))
-                for it, path in list_eval_checkpoints(run_dir).items()}
-    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return learners, [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
-
-
-def _same_training(a: Path, b: Path) -> None:
-    (learners_a, rows_a), (learners_b, rows_b) = _trained(a), _trained(b)
-    assert learners_a.keys() == learners_b.keys() and learners_a, (a.name, sorted(learners_a), sorted(learners_b))
-    for it in learners_a:
-        ta, tb = learners_a[it], learners_b[it]
-        assert ta.keys() == tb.keys() and all(torch.equal(ta[k], tb[k]) for k in ta), (a.name, it)
-    assert rows_a == rows_b, a.name
+def _same_training(a: Path, b: Path, learner_diff, run_metrics) -> None:
+    """Everything training wrote that must not depend on a stop: the learner at each evaluation checkpoint, bit for
+    bit, and the metrics."""
+    evals_a, evals_b = list_eval_checkpoints(a), list_eval_checkpoints(b)
+    assert evals_a.keys() == evals_b.keys() and evals_a, (a.name, sorted(evals_a), sorted(evals_b))
+    for it in evals_a:
+        assert learner_diff(evals_a[it], evals_b[it]) == [], (a.name, it)
+    assert run_metrics(a) == run_metrics(b), a.name
 
 
 def _descendants(pid: int) -> set[int]:
@@ -84,7 +65,8 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGKILL"])
-def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_results(trained_smoke, tmp_path, sig):
+def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_results(trained_smoke, tmp_path, sig,
+                                                                                 learner_diff, run_metrics):
     out = tmp_path / "study"
     proc = subprocess.Popen([sys.executable, "-m", "pursuit.cli", "reproduce", "--out", str(out), "--scale", "smoke",
                              "--workers", "2", "--train-only", "--set", TWO_RUNS], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -108,4 +90,4 @@ def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_result
     study = study_config("smoke", [TWO_RUNS])
     reproduce(out, study, backend="local", workers=2, train_only=True)
     for spec in grid(study):
-        _same_training(out / "runs" / spec.run_id, trained_smoke / "runs" / spec.run_id)
+        _same_training(out / "runs" / spec.run_id, trained_smoke / "runs" / spec.run_id, learner_diff, run_metrics)

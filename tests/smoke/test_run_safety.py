@@ -1,7 +1,6 @@
 """A run a user can stop, restart and trust: stop signals, one writer per folder, the previous checkpoint as a
 fallback, leftovers removed, another run's checkpoint refused, and every expected failure as one line (exit 2)."""
 
-import json
 import os
 import signal
 import subprocess
@@ -9,37 +8,17 @@ import sys
 import time
 
 import pytest
-import torch
 
 from pursuit.cli import main
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pursuit.learn.evaluate import check_evaluation_checkpoint
-from pursuit.learn.run import PREVIOUS_RESUME_FILE, RESUME_FILE, TIMING_KEYS, list_eval_checkpoints
+from pursuit.learn.run import PREVIOUS_RESUME_FILE, RESUME_FILE, list_eval_checkpoints
 from pursuit.learn.run_folder import RunFolderBusy, hold_run_folder
 from pursuit.learn.train import train
 
 from .test_train_evaluate import SHORT, short_config
 
 LONGER = "train.iterations=240"  # long enough that a signal sent after the first window arrives mid-run
-
-
-def _metrics(run_dir):
-    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
-
-
-def _same_learner(a, b, kind="evaluation"):
-    la, lb = load_checkpoint(a, kind=kind)["learner"], load_checkpoint(b, kind=kind)["learner"]
-
-    def flat(d, prefix=""):
-        for k, v in d.items():
-            if isinstance(v, dict):
-                yield from flat(v, f"{prefix}{k}.")
-            elif isinstance(v, torch.Tensor):
-                yield prefix + k, v
-
-    fa, fb = dict(flat(la)), dict(flat(lb))
-    return fa.keys() == fb.keys() and all(torch.equal(fa[k], fb[k]) for k in fa)
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +59,7 @@ def _wait_for_first_window(proc, run_dir, timeout_s=240):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
-def test_a_stop_signal_saves_and_the_run_resumes_to_the_same_result(tmp_path, reference, sig):
+def test_a_stop_signal_saves_and_the_run_resumes_to_the_same_result(tmp_path, reference, sig, learner_diff, run_metrics):
     run_dir = tmp_path / "run"
     proc = _start_training(run_dir)
     _wait_for_first_window(proc, run_dir)
@@ -92,8 +71,8 @@ def test_a_stop_signal_saves_and_the_run_resumes_to_the_same_result(tmp_path, re
     assert 20 <= stopped_at < 240 and stopped_at % 20 == 0  # at a metrics window's end
     assert "Traceback" not in err
     train(run_dir, resume=True, progress=False)
-    assert _metrics(run_dir) == _metrics(reference)
-    assert _same_learner(list_eval_checkpoints(run_dir)[240], list_eval_checkpoints(reference)[240])
+    assert run_metrics(run_dir) == run_metrics(reference)
+    assert learner_diff(list_eval_checkpoints(run_dir)[240], list_eval_checkpoints(reference)[240]) == []
 
 
 def test_a_second_ctrl_c_stops_at_once(tmp_path):
@@ -128,7 +107,8 @@ def test_one_writer_per_run_folder_and_a_dead_holder_never_blocks(tmp_path):
         pass
 
 
-def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path, reference, caplog, train_killed_at):
+def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path, reference, caplog, train_killed_at,
+                                                                   learner_diff, run_metrics):
     run_dir = tmp_path / "run"
     train_killed_at(train, run_dir, short_config(LONGER), progress=False, at=97)  # resume checkpoints at 40 and 80
     assert load_checkpoint(run_dir / PREVIOUS_RESUME_FILE, kind="resume")["iteration"] == 40
@@ -138,8 +118,8 @@ def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path, re
     assert "truncated or corrupt" in caplog.text and "resuming from the previous one" in caplog.text
     assert "at iteration 40" in caplog.text
     assert not list(run_dir.rglob("*.tmp"))
-    assert _metrics(run_dir) == _metrics(reference)
-    assert _same_learner(list_eval_checkpoints(run_dir)[240], list_eval_checkpoints(reference)[240])
+    assert run_metrics(run_dir) == run_metrics(reference)
+    assert learner_diff(list_eval_checkpoints(run_dir)[240], list_eval_checkpoints(reference)[240]) == []
 
 
 def test_another_runs_checkpoint_is_refused_by_resume_and_evaluate(tmp_path, reference):

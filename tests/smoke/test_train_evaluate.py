@@ -9,7 +9,7 @@ import torch
 
 from pursuit.config import ConfigError, apply_overrides
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pursuit.learn.run import RESUME_FILE, TIMING_KEYS, list_eval_checkpoints
+from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints
 from pursuit.learn.run_config import RunConfig
 from pursuit.learn.train import train, train_trials
 
@@ -41,33 +41,17 @@ def uninterrupted(tmp_path_factory):
     return get
 
 
-def _tensors(d, prefix=""):
-    for k, v in d.items():
-        if isinstance(v, dict):
-            yield from _tensors(v, f"{prefix}{k}.")
-        elif isinstance(v, torch.Tensor):
-            yield f"{prefix}{k}", v
-
-
 @pytest.mark.parametrize("extra", [(), ("learner.visual_norm.whiten_every=25",)], ids=["default", "whiten_often"])
-def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterrupted):
+def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterrupted, learner_diff, run_metrics):
     """Killed between checkpoints and resumed: the same metrics and final state, bit for bit (also with the whitener
     recomputed several times on either side of the kill)."""
     cfg, a = short_config(*extra), uninterrupted(*extra)
     train_killed_at(train, tmp_path / "b", cfg, progress=False, at=97)  # killed between checkpoints (last one at 80)
     assert not (tmp_path / "b" / "checkpoints" / "eval_0000120.pt").exists()
     train(tmp_path / "b", resume=True, progress=False)
-    for name in ("metrics.jsonl",):
-        rows_a = [json.loads(x) for x in (a / name).read_text().splitlines()]
-        rows_b = [json.loads(x) for x in (tmp_path / "b" / name).read_text().splitlines()]
-        strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]  # noqa: E731
-        assert strip(rows_a) == strip(rows_b)
-    ck_a = load_checkpoint(a / "checkpoints" / "eval_0000120.pt", kind="evaluation")
-    ck_b = load_checkpoint(tmp_path / "b" / "checkpoints" / "eval_0000120.pt", kind="evaluation")
-    ta, tb = dict(_tensors(ck_a["learner"])), dict(_tensors(ck_b["learner"]))
-    assert ta.keys() == tb.keys()
-    for k in ta:
-        assert torch.equal(ta[k], tb[k]), k
+    assert run_metrics(a) == run_metrics(tmp_path / "b")
+    final = "checkpoints/eval_0000120.pt"
+    assert learner_diff(a / final, tmp_path / "b" / final) == []
     assert sorted(list_eval_checkpoints(a)) == [0, 60, 120]
 
 
@@ -117,21 +101,9 @@ def test_divergence_stops_with_a_clear_message_and_keeps_checkpoints(tmp_path, m
 
 
 # ------------------------------------------ several trials trained together in one process (train_trials)
-def _metrics(run_dir):
-    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
-
-
-def _assert_same_checkpoint(a, b, kind):
-    ta, tb = dict(_tensors(load_checkpoint(a, kind=kind)["learner"])), dict(_tensors(load_checkpoint(b, kind=kind)["learner"]))
-    assert ta.keys() == tb.keys()
-    for k in ta:
-        assert torch.equal(ta[k], tb[k]), (a, k)
-
-
 @pytest.mark.parametrize(("groups", "world_processes"), [(1, False), (2, True)], ids=["one-batch", "world-processes"])
 def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, world_processes, train_killed_at,
-                                                           uninterrupted):
+                                                           uninterrupted, learner_diff, run_metrics):
     seeds = (5, 6)
     cfgs = [replace(short_config(), seed=seed) for seed in seeds]
     together = [tmp_path / "together" / f"t{i}" for i in range(2)]
@@ -140,13 +112,13 @@ def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, wo
     train_trials(together, resume=True, **kw)
     for i, seed in enumerate(seeds):
         alone = uninterrupted(seed=seed)
-        assert _metrics(together[i]) == _metrics(alone)
+        assert run_metrics(together[i]) == run_metrics(alone)
         evals = list_eval_checkpoints(alone)
         assert sorted(evals) == sorted(list_eval_checkpoints(together[i])) == [0, 60, 120]
         for it, path in evals.items():
-            _assert_same_checkpoint(list_eval_checkpoints(together[i])[it], path, "evaluation")
-        _assert_same_checkpoint(together[i] / RESUME_FILE, alone / RESUME_FILE, "resume")
-    assert _metrics(together[0]) != _metrics(together[1])  # two different trials, not one trial twice
+            assert learner_diff(list_eval_checkpoints(together[i])[it], path) == [], (i, it)
+        assert learner_diff(together[i] / RESUME_FILE, alone / RESUME_FILE, kind="resume") == [], i
+    assert run_metrics(together[0]) != run_metrics(together[1])  # two different trials, not one trial twice
 
 
 def test_trials_together_must_differ_only_in_the_seed(tmp_path):

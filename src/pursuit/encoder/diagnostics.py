@@ -3,7 +3,7 @@
 docs/tuning.md §0, §9.2, §10: subspace overlap, trace concentration of Σ_n B_n B_nᵀ, per-node orientation, spatial
 frequency and quadrature phase (2-D DFT peak of the 10×10 basis vectors) and orientation KL from uniform. All
 vectorised over nodes; inputs are torch tensors. The posterior entropy, winner switches and live nodes of stage 2
-are counted inside its step (``stage2._diagnostics``, ``stage2.take_live``).
+are counted inside its step (``stage2._diagnostics``, ``stage2.reset_window``).
 
 Basis vectors are images flattened row-major (y, x), as ``stage1.patches`` builds them. Orientation is the
 direction of the wave vector (fx, fy), in degrees in [0, 180), with x along columns and y along rows.
@@ -93,8 +93,9 @@ def orientation_kl(orientation_deg: Tensor, n_bins: int = 12) -> float:
     return kl_from_uniform((orientation_deg / (180.0 / n_bins)).long().clamp(0, n_bins - 1), n_bins)
 
 
-def kl_from_uniform(bin_idx: Tensor, n_bins: int) -> float:
-    """KL(p‖uniform) in nats of the histogram of integer bin indices (any shape) over ``n_bins`` bins."""
+def kl_from_uniform(bin_idx, n_bins: int) -> float:
+    """KL(p‖uniform) in nats of the histogram of integer bin indices (a tensor or array, any shape) over ``n_bins``
+    bins."""
     p = torch.bincount(torch.as_tensor(bin_idx).reshape(-1).long(), minlength=n_bins).to(torch.float64)
     p = p / p.sum()
     nz = p > 0

@@ -280,7 +280,6 @@ def reset_window(st: Stage2State) -> tuple[Tensor, Stage2State]:
     return live, replace(st, win_counts=torch.zeros_like(st.win_counts))
 
 
-
 def stage2_report(cfg: Stage2Config, st: Stage2State) -> dict[str, Tensor | str]:
     """Health numbers for logging (docs/tuning.md §0 item 2, §6 item 6): overlap (S,), live nodes since the last
     :func:`reset_window` (S,), the phase and the learning step. The overlap costs a Gram product per scale."""

@@ -210,7 +210,7 @@ def summarise(prefs: dict[str, np.ndarray], cfg: GratingConfig) -> dict[str, flo
     v = prefs["velocity_deg"]
     return {
         "velocity_variance": velocity_variance(v),
-        "orientation_kl": kl_from_uniform(torch.as_tensor(prefs["orientation_idx"]), cfg.n_orientations),
+        "orientation_kl": kl_from_uniform(prefs["orientation_idx"], cfg.n_orientations),
         "orientation_kl_bins": cfg.n_orientations,
         "mean_dsi": float(np.mean(prefs["dsi"])),
         "frac_abs_v_le_0.25": float(np.mean(np.abs(v) <= 0.25 + 1e-9)),
