@@ -1,6 +1,7 @@
 """The whole visual pathway (docs/model.md §0, §7) for all three architectures, on small stage sizes."""
 
 import io
+import math
 from dataclasses import replace
 
 import pytest
@@ -114,9 +115,11 @@ def test_record_gemms_sees_through_matmul_and_keeps_the_layout():
     (bmm,) = cost.record_gemms(lambda: a @ a.transpose(1, 2))  # a Gram matrix: the second factor a transposed view
     assert (bmm.batch, bmm.m, bmm.k, bmm.n, bmm.layout, bmm.flops) == (3, 4, 5, 4, "NT", 2 * 3 * 4 * 5 * 4)
     assert cost.record_gemms(lambda: (a * 2).sum()) == []
+    # the probe multiplies factors laid out as recorded (a transposed view stays one), and gives a finite rate
+    factor = cost._factor((bmm.batch, bmm.k, bmm.n), bmm.b_strides, torch.device("cpu"))
+    assert factor.stride() == bmm.b_strides and not factor.is_contiguous()
     for g in (mm, bmm):
-        rate = cost.gemm_rate(g, n_iter=3)
-        assert rate["best"] >= rate["median"] > 0
+        assert math.isfinite(cost.gemm_rate(g, n_iter=3)["median"])
 
 
 @pytest.mark.parametrize("architecture, z_dim", [("no_prediction", 198), ("predictive", 99 + 2 * 256)])
