@@ -95,6 +95,37 @@ def test_visual_dropout_blinds_the_actor_only_while_training(monkeypatch):
     assert not torch.equal(step(0.5)[1].policy_gens[0].get_state(), ref.get_state())
 
 
+def test_proprio_learns_blind_only_masks_its_pathway_on_sighted_steps():
+    """With ``proprio_learns_blind_only`` the actor's gradient ψ has zeros on the proprioceptive pathway (W3..W5) on a
+    sighted step and is otherwise the same as without it; on a blind step nothing changes; and the option refuses
+    to run with no blind steps, where that pathway could never learn."""
+    from dataclasses import replace
+
+    from pursuit.config import ConfigError
+    from pursuit.control.policy import PROPRIO_LAYERS, ActorLayout
+
+    lcfg = short_config().learner
+    windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(1))
+    proprio = torch.randn(1, 16, generator=torch.Generator().manual_seed(2))
+
+    def psi(rate, only):
+        cfg = replace(lcfg, controller=replace(lcfg.controller, visual_dropout=rate, proprio_learns_blind_only=only))
+        st = init_learner(cfg, 0)
+        for _ in range(3):  # past the normalisers' first sample, so that φ_p and the pathway's ψ are not zero
+            _, st = learner_step(cfg, st, windows, proprio + torch.randn(1, 16, generator=st.policy_gens[0]),
+                                 torch.tensor([False]))
+        return st.psi_prev
+
+    mask = ActorLayout.of(lcfg.controller.actor).mask(PROPRIO_LAYERS)
+    plain, sighted = psi(1e-9, False), psi(1e-9, True)
+    assert plain[..., mask].abs().sum() > 0
+    assert not sighted[..., mask].any()
+    assert torch.equal(sighted[..., ~mask], plain[..., ~mask])
+    assert torch.equal(psi(1.0, True), psi(1.0, False))
+    with pytest.raises(ConfigError, match="visual_dropout"):
+        replace(lcfg.controller, proprio_learns_blind_only=True)
+
+
 def test_evaluate_command(tmp_path, capsys):
     run = tmp_path / "run"
     train(run, short_config("train.iterations=40", "train.eval_every_it=20"), progress=False)

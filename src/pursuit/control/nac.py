@@ -22,7 +22,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from pursuit.config import Validated, param
+from pursuit.config import ConfigError, Validated, param
 from pursuit.control.policy import N_AXES, ActorConfig, init_actor
 
 
@@ -53,6 +53,14 @@ class NacConfig(Validated):
     visual_dropout: float = param(0.0, low=0.0, high=1.0, doc="probability per training step that the actor acts on "
                                   "phi_v := 0, its expected value, as in the proprioception-only test (the critic "
                                   "still sees phi_v): trains the proprioceptive pathway to act alone; 0 is the paper's")
+    proprio_learns_blind_only: bool = param(False, doc="the proprioceptive pathway (W3, b3, W4, b4, W5) learns only "
+                                            "from blind steps (visual_dropout), so it is trained as the whole "
+                                            "controller and the visual pathway as its complement; false is the paper's")
+
+    def _check(self) -> None:
+        if self.proprio_learns_blind_only and self.visual_dropout == 0:
+            raise ConfigError("proprio_learns_blind_only = true needs visual_dropout > 0: with no blind steps the "
+                              "proprioceptive pathway would never learn")
 
 
 @dataclass

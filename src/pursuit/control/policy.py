@@ -21,6 +21,7 @@ from pursuit.config import Validated, param
 from pursuit.world.eye import N_ACTIONS  # the 11 eye accelerations of Eq. 7 (world.eye.ACTIONS_DEG)
 
 N_AXES = 2  # pan, tilt
+PROPRIO_LAYERS = ("W3", "b3", "W4", "b4", "W5")  # the proprioceptive pathway of Eq. 10
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -55,6 +56,15 @@ class ActorLayout:
     @property
     def n_params(self) -> int:
         return sum(math.prod(s) for _, s in self.shapes)
+
+    def mask(self, names: tuple[str, ...]) -> Tensor:
+        """(n_params,) bool, True on the entries of the named layers."""
+        out, offset = torch.zeros(self.n_params, dtype=torch.bool), 0
+        for name, shape in self.shapes:
+            size = math.prod(shape)
+            out[offset : offset + size] = name in names
+            offset += size
+        return out
 
     def views(self, flat: Tensor) -> dict[str, Tensor]:
         """Named views of ``flat`` (..., n_params) as (..., *shape); writing into a view writes into ``flat``."""

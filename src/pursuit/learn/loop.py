@@ -19,7 +19,15 @@ from torch import Tensor
 
 from pursuit.config import Validated, param
 from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
-from pursuit.control.policy import actor_forward, entropy, entropy_gradient, log_prob_gradient, sample_actions
+from pursuit.control.policy import (
+    PROPRIO_LAYERS,
+    ActorLayout,
+    actor_forward,
+    entropy,
+    entropy_gradient,
+    log_prob_gradient,
+    sample_actions,
+)
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.pathway import (
@@ -223,13 +231,17 @@ def learner_step(
     allowed = st.has_prev & enc.valid
     if learn and bool(allowed.any()):
         nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed)
-    fwd = actor_forward(cfg.controller.actor, nac.theta, _actor_visual_input(cfg, st, phi_v, learn and act), phi_p)
+    actor_phi_v, blind = _actor_visual_input(cfg, st, phi_v, learn and act)
+    fwd = actor_forward(cfg.controller.actor, nac.theta, actor_phi_v, phi_p)
     if act:  # each trial draws from its own (CPU) stream, so a trial's actions do not depend on the others
         probs = fwd.probs.cpu()
         actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
-        psi = log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)) if learn else st.psi_prev
+        psi = st.psi_prev
+        if learn:
+            psi = _learning_pathways(cfg, log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)), blind)
         if learn and cfg.controller.entropy_bonus > 0:
-            nac = entropy_step(cfg.controller, nac, entropy_gradient(cfg.controller.actor, nac.theta, fwd), enc.valid)
+            grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
+            nac = entropy_step(cfg.controller, nac, grad, enc.valid)
     else:
         actions = torch.full(fwd.probs.shape[:2], NO_OP, dtype=torch.int64)
         psi = st.psi_prev
@@ -245,15 +257,26 @@ def learner_step(
     return decision, new
 
 
-def _actor_visual_input(cfg: LearnerConfig, st: LearnerState, phi_v: Tensor, training: bool) -> Tensor:
-    """φ̃_v as the actor sees it (B, n_visual): while training, each trial's is replaced by 0 with probability
-    ``controller.visual_dropout`` (its expected value, as in the proprioception-only test), drawn from the
-    trial's policy stream so that a run stays reproducible and its default (0) draws nothing."""
+def _actor_visual_input(cfg: LearnerConfig, st: LearnerState, phi_v: Tensor, training: bool) -> tuple[Tensor, Tensor]:
+    """φ̃_v as the actor sees it (B, n_visual) and which trials are blind this step (B,) bool: while training, each
+    trial's φ_v is replaced by 0 with probability ``controller.visual_dropout`` (its expected value, as in the
+    proprioception-only test), drawn from the trial's policy stream so that a run stays reproducible and its
+    default (0) draws nothing."""
     rate = cfg.controller.visual_dropout
     if not training or rate == 0:
-        return phi_v
+        return phi_v, torch.zeros(len(phi_v), dtype=torch.bool, device=phi_v.device)
     blind = torch.cat([torch.rand(1, generator=gen) < rate for gen in st.policy_gens]).to(phi_v.device)
-    return torch.where(blind[:, None], torch.zeros_like(phi_v), phi_v)
+    return torch.where(blind[:, None], torch.zeros_like(phi_v), phi_v), blind
+
+
+def _learning_pathways(cfg: LearnerConfig, grad: Tensor, blind: Tensor) -> Tensor:
+    """An actor gradient (B, 2, n_params) with the proprioceptive pathway's entries zeroed on the trials that see
+    this step, when ``controller.proprio_learns_blind_only`` (docs/controller.md, "Two roles, one pathway");
+    unchanged otherwise."""
+    if not cfg.controller.proprio_learns_blind_only:
+        return grad
+    sighted_proprio = (~blind)[:, None, None] & ActorLayout.of(cfg.controller.actor).mask(PROPRIO_LAYERS).to(grad.device)
+    return torch.where(sighted_proprio, torch.zeros_like(grad), grad)
 
 
 def check_finite(cfg: TrainConfig, st: LearnerState, decision: Decision) -> str | None:
