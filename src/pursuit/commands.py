@@ -377,7 +377,8 @@ def cmd_analyse(args) -> int:
 def cmd_figure(args) -> int:
     from pathlib import Path
 
-    from pursuit.reports.figures import FIGURES, MissingArtifact, load_runs
+    from pursuit.reports.artifacts import MissingArtifact, load_runs
+    from pursuit.reports.figures import FIGURES
 
     names = list(FIGURES) if args.name == "all" else [args.name]
     if names[0] not in FIGURES:

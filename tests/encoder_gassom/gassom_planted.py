@@ -7,12 +7,12 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from pursuit.encoder import gassom as gs
+from pursuit.encoder import geometry
 
 
 def planted_model(n: int, d: int, k: int, gen: torch.Generator, self_p: float = 0.95):
     """Random orthonormal subspaces (N,D,K) and a row-stochastic A (N,N) with self-transition ``self_p``."""
-    bases = gs.orthonormalise(torch.randn(n, d, k, generator=gen))
+    bases = geometry.orthonormalise(torch.randn(n, d, k, generator=gen))
     a = torch.full((n, n), (1.0 - self_p) / (n - 1))
     a.fill_diagonal_(self_p)
     return bases, a

@@ -8,11 +8,11 @@ import pytest
 import torch
 
 from pursuit.encoder import diagnostics as dg
-from pursuit.encoder import gassom as gs
+from pursuit.encoder import geometry
 
 
 def _random_bases(n: int, d: int, seed: int = 0) -> torch.Tensor:
-    return gs.orthonormalise(torch.randn(n, d, 2, generator=torch.Generator().manual_seed(seed)))
+    return geometry.orthonormalise(torch.randn(n, d, 2, generator=torch.Generator().manual_seed(seed)))
 
 
 @pytest.mark.parametrize("d", [20, 100])

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from pursuit.encoder import gassom as gs
+from pursuit.encoder import geometry
 from pursuit.encoder import stage2 as s2
 
 
@@ -28,7 +29,7 @@ def _ref_orthonormalise(b):
 def _ref_update(cfg, st, x, proj, post):
     """The previous gs.update (without the transition EM, which is unchanged)."""
     lr, sigma_h = gs.schedules(cfg, st.step)
-    g = torch.exp(-gs.lattice_dist2(cfg.n_nodes) / (2.0 * sigma_h**2))
+    g = torch.exp(-geometry.lattice_dist2(cfg.n_nodes) / (2.0 * sigma_h**2))
     h = post @ g if cfg.winner == "soft" else g[post.argmax(-1)]
     b, s, p, d = x.shape
     n, k = proj.shape[-2:]
@@ -117,6 +118,6 @@ def test_win_counts_match_one_hot():
 @pytest.mark.parametrize("k", [2, 3])
 def test_orthonormalise_matches_previous_implementation(k):
     b = torch.randn(2, 8, 30, k, generator=torch.Generator().manual_seed(7))  # far from orthonormal: two sweeps
-    assert (gs.orthonormalise(b) - _ref_orthonormalise(b)).abs().max() <= 1e-5
+    assert (geometry.orthonormalise(b) - _ref_orthonormalise(b)).abs().max() <= 1e-5
     near = _ref_orthonormalise(b) + 1e-3 * b  # one sweep
-    assert (gs.orthonormalise(near) - _ref_orthonormalise(near)).abs().max() <= 1e-6
+    assert (geometry.orthonormalise(near) - _ref_orthonormalise(near)).abs().max() <= 1e-6

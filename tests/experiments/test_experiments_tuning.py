@@ -10,7 +10,7 @@ import torch
 
 from pursuit.encoder import features as feat
 from pursuit.encoder import gassom as gs
-from pursuit.encoder import pathway
+from pursuit.encoder import geometry, pathway
 from pursuit.encoder import predictor as pred
 from pursuit.encoder.patches import normalise_patches
 from pursuit.experiments import tuning as tu
@@ -124,7 +124,7 @@ def _plant(run_cfg, learner, arch):
         per_scale = [tu.grating_frames(lam, th, v * ppd, torch.full_like(v, ph)) for ppd in (5.0, 2.5)]
         x = normalise_patches(torch.stack(per_scale)[None])  # (1,S,4,2,D)
         cols.append(_hand_x2(learner.encoder, arch, x[:, :, :, 0], x[:, :, :, 1], u)[0])  # (S,4,D)
-    bases = gs.orthonormalise(torch.stack(cols, -1))  # (S,M=4,D,2)
+    bases = geometry.orthonormalise(torch.stack(cols, -1))  # (S,M=4,D,2)
     g = learner.encoder.stage2.gassom
     learner.encoder.stage2.gassom = gs.GassomState(bases=bases, log_trans=g.log_trans, trans_stats=g.trans_stats,
                                                    step=g.step)

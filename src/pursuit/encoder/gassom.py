@@ -28,7 +28,6 @@ The caller owns the beliefs (filter states) and resets them (pass ``None``) when
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, replace
 from typing import Literal
@@ -37,6 +36,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
+from pursuit.encoder.geometry import lattice_dist2, lattice_distance_table, orthonormalise
 
 _EPS = 1e-8
 _LOG_TINY = -60.0  # log of the smallest neighbourhood weight kept (see neighbourhood)
@@ -99,26 +99,6 @@ class GassomState:
         return int(self.bases.shape[0])
 
 
-def lattice(n_nodes: int, device: str | torch.device = "cpu") -> Tensor:
-    """Node positions (N,2) float32 on the square lattice, node n at (n // side, n % side) (row-major, as Fig. 4)."""
-    side = math.isqrt(n_nodes)
-    idx = torch.arange(n_nodes, device=device)
-    return torch.stack([idx // side, idx % side], dim=-1).to(torch.float32)
-
-
-def lattice_dist2(n_nodes: int, device: str | torch.device = "cpu") -> Tensor:
-    """Squared lattice distances (N,N) float32 between all node pairs (cached; treat as read-only)."""
-    return _lattice_dist2(n_nodes, str(torch.device(device)))[0]
-
-
-@functools.lru_cache(maxsize=16)
-def _lattice_dist2(n_nodes: int, device: str) -> tuple[Tensor, Tensor, Tensor]:
-    """Squared distances (N,N) float32, the same as int64 indexes, and the float32 values 0..max they index."""
-    pos = lattice(n_nodes, device)
-    d2 = (pos[:, None, :] - pos[None, :, :]).pow(2).sum(-1)
-    return d2, d2.to(torch.int64), torch.arange(int(d2.max()) + 1, device=device, dtype=torch.float32)
-
-
 def fixed_transition(cfg: GassomConfig, device: str | torch.device = "cpu") -> Tensor:
     """Fixed transition matrix A (N,N) of docs/model.md §3.6 [NECO 2.11]: ρ/N + (1−ρ)·row-normalised Gaussian.
 
@@ -126,44 +106,6 @@ def fixed_transition(cfg: GassomConfig, device: str | torch.device = "cpu") -> T
     g = torch.exp(-lattice_dist2(cfg.n_nodes, device) / (2.0 * cfg.trans_sigma**2))
     g = g / g.sum(-1, keepdim=True)
     return cfg.trans_rho / cfg.n_nodes + (1.0 - cfg.trans_rho) * g
-
-
-def orthonormalise(b: Tensor) -> Tensor:
-    """Orthonormalise each node's K columns: (...,D,K) -> (...,D,K), same result as Gram–Schmidt [docs/model.md §3.4].
-
-    Cholesky QR: Q = B·L⁻ᵀ with L Lᵀ = BᵀB. This is Gram–Schmidt's Q (unique for a positive diagonal of R),
-    computed with one Gram pass and one K×K-times-rows pass instead of 2K strided passes. Its float32
-    orthogonality error grows like eps·cond(B)², so a second sweep runs when the input was far from
-    orthonormal (max |BᵀB − I| > 0.05; never for the small steps of normal learning, which keep cond ≈ 1).
-    The second sweep is applied per node, so a node's result never depends on the other nodes (or trials).
-    The result is a transposed view of a contiguous (...,K,D) tensor (see :class:`GassomState`)."""
-    rows, far = _chol_qr_rows(b.transpose(-1, -2))  # (...,K,D), far (...)
-    if bool(far.any()):
-        again, _ = _chol_qr_rows(rows)
-        rows = torch.where(far[..., None, None], again, rows)
-    return rows.transpose(-1, -2)
-
-
-def _chol_qr_rows(rows: Tensor) -> tuple[Tensor, Tensor]:
-    """One Cholesky-QR sweep on (...,K,D) row vectors: rows ← L⁻¹ rows with L Lᵀ = rows rowsᵀ.
-
-    Returns the new rows and (...) bool: whether each input Gram matrix was far from the identity."""
-    k = rows.shape[-2]
-    gram = rows @ rows.transpose(-1, -2)  # (...,K,K)
-    eye = torch.eye(k, dtype=rows.dtype, device=rows.device)
-    far = (gram - eye).abs().amax(dim=(-2, -1)) > 0.05
-    # a tiny jitter keeps Cholesky defined for (near-)degenerate columns; normal inputs are unaffected
-    jitter = 1e-12 + 1e-7 * gram.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None]
-    if k == 2:  # closed-form L⁻¹ (batched LAPACK costs more than the arithmetic for 2 x 2 blocks)
-        g = gram + jitter * eye
-        l00 = g[..., 0, 0].sqrt()
-        l10 = g[..., 1, 0] / l00
-        i00, i11 = l00.reciprocal(), (g[..., 1, 1] - l10 * l10).clamp_min(1e-30).rsqrt()
-        inv = torch.stack([i00, torch.zeros_like(i00), -l10 * i00 * i11, i11], dim=-1).unflatten(-1, (2, 2))
-        return inv @ rows, far
-    chol, _ = torch.linalg.cholesky_ex(gram + jitter * eye)
-    inv = torch.linalg.solve_triangular(chol, eye.expand_as(gram), upper=False)
-    return inv @ rows, far
 
 
 def normalise(x: Tensor, eps: float = _EPS) -> Tensor:
@@ -279,7 +221,7 @@ def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
 def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tensor:
     """Per-sample node weights h (B,S,P,N) from posteriors (B,S,P,N) and σ_h (S,): un-normalised lattice Gaussian,
     1 at the winner (GASSOM code convention, docs/model.md §3.4); hard: h = G[argmax γ̂] (eq. 2.33), soft: h = γ̂ G (eq. 2.34)."""
-    _, idx, d2 = _lattice_dist2(cfg.n_nodes, str(posterior.device))  # one exp per distinct squared distance
+    _, idx, d2 = lattice_distance_table(cfg.n_nodes, str(posterior.device))  # one exp per distinct squared distance
     s = posterior.shape[1]
     arg = -d2 / (2.0 * sigma_h.reshape(-1, 1).expand(s, 1) ** 2)  # (S,L)
     # weights < e^-60 become 0 (~1e-18 ulp of a basis entry): float32 denormals (σ_h ≈ 0.3) slow every later pass
@@ -424,7 +366,7 @@ def load_state(d: dict[str, Tensor], device: str | torch.device | None = None) -
 
 
 __all__ = [
-    "GassomConfig", "GassomState", "beta", "energy", "filter", "fixed_transition", "init_state", "lattice",
-    "lattice_dist2", "load_state", "neighbourhood", "normalise", "orthonormalise", "project", "schedules",
+    "GassomConfig", "GassomState", "beta", "energy", "filter", "fixed_transition", "init_state",
+    "load_state", "neighbourhood", "normalise", "project", "schedules",
     "state_dict", "transition", "update",
 ]

@@ -1,105 +1,33 @@
 """Reports: the paper's figures from saved run artifacts alone (``RUN/analysis/*``; nothing is recomputed).
 
-Every figure function takes the loaded runs and an output folder, writes ``NAME.png``, ``NAME.pdf`` and the CSV
-behind the plot, and returns a :class:`Figure` whose ``numbers`` feed the report's claims table. Call one alone
-with ``pursuit figure NAME RUN... --out DIR``.
+Every figure function takes the loaded runs (:mod:`pursuit.reports.artifacts`) and an output folder, writes
+``NAME.png``, ``NAME.pdf`` and the CSV behind the plot, and returns a :class:`Figure` whose ``numbers`` feed the
+report's claims table. Call one alone with ``pursuit figure NAME RUN... --out DIR``.
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import math
-import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from pursuit.experiments.gabor import FREQ_BOUNDS_CYC_PER_PX
 from pursuit.experiments.stats import paired_comparison
-
-CONDITIONS = ("vision_proprio", "vision", "proprio")
-LABELS = {"vision_proprio": "vision + proprioception", "vision": "vision only", "proprio": "proprioception only"}
-ARCH_LABELS = {"predictive": "predictive (11B)", "no_prediction": "no prediction (11C)",
-               "sparse_coding": "sparse coding (11D)"}
-
-
-class MissingArtifact(FileNotFoundError):
-    """The runs lack the analysis a figure needs (e.g. no predictive run, or the analysis has not run yet)."""
-
-
-@dataclass
-class RunArtifacts:
-    """What one run's analyses left on disk."""
-
-    run_dir: Path
-    architecture: str
-    seed: int
-    tracking: dict[int, dict]  # iteration -> tracking_*.json
-    extra: dict[str, dict] = field(default_factory=dict)  # frequency, prediction, tuning, appearance
-
-    @property
-    def final_iteration(self) -> int:
-        return max(self.tracking)
-
-
-@dataclass
-class Figure:
-    name: str
-    paths: list[Path]
-    numbers: dict
-
-
-def load_runs(run_dirs: list[str | Path]) -> list[RunArtifacts]:
-    """Read the artifacts of each run folder; a folder without ``analysis/tracking_*.json`` is an error."""
-    runs = []
-    for d in map(Path, run_dirs):
-        adir = d / "analysis"
-        tracking = {int(p.stem.split("_")[1]): json.loads(p.read_text()) for p in sorted(adir.glob("tracking_*.json"))}
-        if not tracking:
-            raise MissingArtifact(f"{d} has no analysis/tracking_*.json; run `pursuit reproduce` (or its analyses) "
-                                    f"on it first")
-        cfg = tomllib.loads((d / "config.toml").read_text())
-        extra = {p.stem: json.loads(p.read_text()) for p in adir.glob("*.json") if not p.stem.startswith("tracking_")}
-        runs.append(RunArtifacts(d, cfg["learner"]["encoder"]["architecture"], int(cfg["seed"]), tracking, extra))
-    return runs
-
-
-def by_architecture(runs: list[RunArtifacts]) -> dict[str, list[RunArtifacts]]:
-    out: dict[str, list[RunArtifacts]] = {}
-    for r in sorted(runs, key=lambda r: r.seed):
-        out.setdefault(r.architecture, []).append(r)
-    return out
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, out_dir: Path, name: str, header: list[str], rows: list[list]) -> list[Path]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    png, pdf, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.pdf", out_dir / f"{name}.csv"
-    fig.tight_layout()
-    fig.savefig(png, dpi=130, bbox_inches="tight")  # "tight": legends placed outside the axes stay in
-    fig.savefig(pdf, bbox_inches="tight")
-    _plt().close(fig)
-    with csv_path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(header)
-        w.writerows([[f"{v:.6g}" if isinstance(v, float) else v for v in row] for row in rows])
-    return [png, pdf, csv_path]
-
-
-def _mean_sem(values) -> tuple[float, float]:
-    a = np.asarray(values, float)
-    return float(a.mean()), float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else float("nan")
+from pursuit.reports.artifacts import (
+    ARCH_LABELS,
+    CONDITIONS,
+    LABELS,
+    Figure,
+    MissingArtifact,
+    RunArtifacts,
+    by_architecture,
+    mean_sem,
+    pyplot,
+    save_figure,
+)
 
 
 # ------------------------------------------------------------------------------------------ Fig. 4A,B
@@ -123,7 +51,7 @@ def fig_bases(runs: list[RunArtifacts], out_dir: Path) -> Figure:
 # ------------------------------------------------------------------------------------------ Fig. 4C,D
 def fig_prediction(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     """Mean cos(p̂, p) per node against the spatial frequency of its Gabor fit, per scale (predictive runs)."""
-    plt = _plt()
+    plt = pyplot()
     pred = [r.extra["prediction"] for r in runs if "prediction" in r.extra]
     if not pred:
         raise MissingArtifact("no run has analysis/prediction.json (only predictive runs make it)")
@@ -153,7 +81,7 @@ def fig_prediction(runs: list[RunArtifacts], out_dir: Path) -> Figure:
                  for n in range(freq.shape[1])]
     fig.suptitle(f"prediction accuracy, {len(pred)} predictive run(s); nodes with a Gabor fit R² ≥ 0.5 above the "
                  f"lowest frequency bound", fontsize=8)
-    paths = _save(fig, Path(out_dir), "fig4cd_prediction", ["scale", "node", "freq_cyc_per_px", "gabor_r2",
+    paths = save_figure(fig, Path(out_dir), "fig4cd_prediction", ["scale", "node", "freq_cyc_per_px", "gabor_r2",
                                                              "cos_predicted", "cos_identity"], rows)
     return Figure("prediction", paths, numbers)
 
@@ -168,7 +96,7 @@ def _spearman(x, y) -> float:
 def fig_tuning(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     """Histograms of preferred velocity and orientation (fine scale), with and without prediction; the variance
     of the preferred velocities and the orientation KL are the mean over training trials."""
-    plt = _plt()
+    plt = pyplot()
     groups = {a: [r.extra["tuning"] for r in rs if "tuning" in r.extra] for a, rs in by_architecture(runs).items()}
     groups = {a: g for a, g in groups.items() if g}
     if not groups:
@@ -194,7 +122,7 @@ def fig_tuning(runs: list[RunArtifacts], out_dir: Path) -> Figure:
                   f["summary"]["frac_abs_v_le_0.25"]] for i, f in enumerate(fine)]
     fig.suptitle("stage-2 tuning to drifting gratings, fine scale (paper: variance 0.3660 vs 0.4286, "
                  "KL 0.0113 vs 0.0397)", fontsize=8)
-    paths = _save(fig, Path(out_dir), "fig5_tuning", ["architecture", "trial", "velocity_variance", "orientation_kl",
+    paths = save_figure(fig, Path(out_dir), "fig5_tuning", ["architecture", "trial", "velocity_variance", "orientation_kl",
                                                       "frac_abs_v_le_0.25"], rows)
     return Figure("tuning", paths, numbers)
 
@@ -204,7 +132,7 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     """Tracking RMSE at each checkpoint per condition, mean ± s.e.m. over trajectories × training trials, for
     each architecture (the paper's Fig. 6 is the predictive one), with the still eye as a reference. Every point
     uses the same test trajectories (the curve's; the final checkpoint's larger set is Fig. 12's)."""
-    plt = _plt()
+    plt = pyplot()
     groups = by_architecture(runs)
     fig, axes = plt.subplots(1, len(groups), figsize=(4.4 * len(groups), 3.6), squeeze=False, sharey=True)
     numbers, rows = {}, []
@@ -213,7 +141,7 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         # the same test trajectories at every checkpoint: the final test set starts with the curve's
         n_same = min(len(r.tracking[it]["vision_proprio"]) for r in rs for it in iterations)
         for c, condition in enumerate(CONDITIONS):
-            stats = [_mean_sem(np.concatenate([r.tracking[it][condition][:n_same] for r in rs])) for it in iterations]
+            stats = [mean_sem(np.concatenate([r.tracking[it][condition][:n_same] for r in rs])) for it in iterations]
             m, e = np.array(stats).T
             ax.errorbar(np.asarray(iterations) / 1000, m, yerr=e, marker="o", ms=3, capsize=2, label=LABELS[condition],
                         color=f"C{c}")
@@ -224,19 +152,19 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
             numbers[f"{arch}/{condition}/start_sem"] = float(e[0])
         last = [r.tracking[iterations[-1]] for r in rs]
         if all("vision_proprio_greedy" in t for t in last):
-            greedy = _mean_sem(np.concatenate([t["vision_proprio_greedy"][:n_same] for t in last]))
+            greedy = mean_sem(np.concatenate([t["vision_proprio_greedy"][:n_same] for t in last]))
             numbers[f"{arch}/vision_proprio_greedy/final"] = greedy[0]
             ax.errorbar([iterations[-1] / 1000], [greedy[0]], yerr=[greedy[1]], marker="*", ms=8, color="C0", ls="",
                         label="V+P, most probable action")
             rows.append([arch, iterations[-1], "vision_proprio_greedy", greedy[0], greedy[1], len(rs)])
-        still = _mean_sem(np.concatenate([r.tracking[iterations[-1]]["still_eye"][:n_same] for r in rs]))
+        still = mean_sem(np.concatenate([r.tracking[iterations[-1]]["still_eye"][:n_same] for r in rs]))
         numbers[f"{arch}/still_eye"], numbers[f"{arch}/still_eye_sem"] = still
         ax.axhline(still[0], color="0.5", ls="--", lw=1, label="eye held still")
         for key, label, style in (("supervised", "supervised actor (same features)", ":"),
                                   ("supervised_proprio", "supervised actor, proprioception alone", (0, (1, 3))),
                                   ("oracle", "oracle", "-.")):
             if all(key in t for t in last):  # reachability references, at the final checkpoint
-                ref = _mean_sem(np.concatenate([t[key][:n_same] for t in last]))
+                ref = mean_sem(np.concatenate([t[key][:n_same] for t in last]))
                 numbers[f"{arch}/{key}"] = ref[0]
                 ax.axhline(ref[0], color="0.3", ls=style, lw=1, label=label)
                 rows.append([arch, iterations[-1], key, ref[0], ref[1], len(rs)])
@@ -244,7 +172,7 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         rows.append([arch, iterations[-1], "still_eye", still[0], still[1], len(rs)])
     axes[0, 0].set_ylabel("RMSE (deg/sample)")
     axes[0, 0].legend(fontsize=7)
-    paths = _save(fig, Path(out_dir), "fig6_learning_curves", ["architecture", "iteration", "condition", "rmse_mean",
+    paths = save_figure(fig, Path(out_dir), "fig6_learning_curves", ["architecture", "iteration", "condition", "rmse_mean",
                                                                "rmse_sem", "trials"], rows)
     return Figure("curves", paths, numbers)
 
@@ -253,7 +181,7 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
 def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     """Fig. 8: eye-velocity traces at each frequency (first predictive run); Fig. 9: velocity gain and phase
     against frequency per condition (mean ± s.e.m. over predictive trials). Human data: see the figure note."""
-    plt = _plt()
+    plt = pyplot()
     pred = [r for r in by_architecture(runs).get("predictive", []) if "frequency" in r.extra]
     if not pred:
         raise MissingArtifact("no predictive run has analysis/frequency.json")
@@ -271,7 +199,7 @@ def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     ax8[0, 0].legend(fontsize=6)
     rows8 = [[condition, f, t, float(traces[f"{condition}/{f:g}/target"][t, 0]), float(traces[f"{condition}/{f:g}/eye"][t, 0])]
              for condition in CONDITIONS for f in freqs for t in range(len(traces[f"{condition}/{f:g}/eye"]))]
-    paths = _save(fig8, Path(out_dir), "fig8_frequency_traces", ["condition", "freq_hz", "sample", "target_pan",
+    paths = save_figure(fig8, Path(out_dir), "fig8_frequency_traces", ["condition", "freq_hz", "sample", "target_pan",
                                                                  "eye_pan"], rows8)
     fig, (ax_g, ax_p) = plt.subplots(1, 2, figsize=(9, 3.6))
     numbers, rows = {}, []
@@ -300,7 +228,7 @@ def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     ax_p.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)  # outside: no point hidden
     fig.text(0.01, 0.005, "Human reference (Vercher et al. 1993, Figs. 2–3): no numbers available to us, shown "
              "qualitatively only: higher gain and less lag for self-moved targets.", fontsize=6)
-    paths += _save(fig, Path(out_dir), "fig9_frequency_response", ["condition", "freq_hz", "gain_mean", "gain_sem",
+    paths += save_figure(fig, Path(out_dir), "fig9_frequency_response", ["condition", "freq_hz", "gain_mean", "gain_sem",
                                                                    "phase_deg_mean", "phase_deg_sem", "trials"], rows)
     return Figure("frequency", paths, numbers)
 
@@ -309,7 +237,7 @@ def fig_frequency(runs: list[RunArtifacts], out_dir: Path) -> Figure:
 def fig_heatmaps(runs: list[RunArtifacts], out_dir: Path, half_width_m: float = 0.1, bins: int = 40) -> Figure:
     """2-D histograms of the gaze's intersection with the palm plane, per condition (predictive runs, final
     checkpoint, every test trajectory), with the spread (median distance from the palm centre) per condition."""
-    plt = _plt()
+    plt = pyplot()
     pred = by_architecture(runs).get("predictive", [])
     if not pred:
         raise MissingArtifact("no predictive run")
@@ -329,7 +257,7 @@ def fig_heatmaps(runs: list[RunArtifacts], out_dir: Path, half_width_m: float = 
         ax.set(xlabel="palm x (cm)", ylabel="palm y (cm)", title=f"{LABELS[condition]}\nmedian distance {spread * 100:.1f} cm")
         rows += [[condition, float(edges[i]), float(edges[j]), int(h[i, j])] for i in range(bins) for j in range(bins)
                  if h[i, j] > 0]
-    paths = _save(fig, Path(out_dir), "fig10_gaze_heatmaps", ["condition", "x_m", "y_m", "count"], rows)
+    paths = save_figure(fig, Path(out_dir), "fig10_gaze_heatmaps", ["condition", "x_m", "y_m", "count"], rows)
     return Figure("heatmaps", paths, numbers)
 
 
@@ -356,12 +284,12 @@ def ablation_statistics(runs: list[RunArtifacts]) -> list[dict]:
 def fig_ablation(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     """Fig. 12: final tracking RMSE of each architecture in each condition (mean ± s.e.m.), with paired t-tests
     and Cohen's d against the predictive model."""
-    plt = _plt()
+    plt = pyplot()
     groups = by_architecture(runs)
     fig, ax = plt.subplots(figsize=(7, 3.6))
     width = 0.8 / len(groups)
     for k, (arch, rs) in enumerate(groups.items()):
-        ms = [_mean_sem(np.concatenate([r.tracking[r.final_iteration][c] for r in rs])) for c in CONDITIONS]
+        ms = [mean_sem(np.concatenate([r.tracking[r.final_iteration][c] for r in rs])) for c in CONDITIONS]
         m, e = np.array(ms).T
         ax.bar(np.arange(3) + (k - (len(groups) - 1) / 2) * width, m, width, yerr=e, capsize=2,
                label=f"{ARCH_LABELS.get(arch, arch)}, {len(rs)} trial(s)")
@@ -372,7 +300,7 @@ def fig_ablation(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     header = ["architecture", "condition", "n", "mean_reference", "mean_other", "mean_difference", "t", "p",
               "cohens_d", "cohens_dz"]
     rows = [[s[h] for h in header] for s in stats]
-    paths = _save(fig, Path(out_dir), "fig12_ablation", header, rows)
+    paths = save_figure(fig, Path(out_dir), "fig12_ablation", header, rows)
     return Figure("ablation", paths, {"stats": stats})
 
 
@@ -380,7 +308,7 @@ def fig_ablation(runs: list[RunArtifacts], out_dir: Path) -> Figure:
 def fig_appearance(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     """Fraction of time the gaze stays within the on-hand radius of the palm centre, wrist fixed vs moving
     sinusoidally, per condition and architecture (mean ± s.e.m. over trajectories × trials)."""
-    plt = _plt()
+    plt = pyplot()
     groups = {a: [r.extra["appearance"] for r in rs if "appearance" in r.extra] for a, rs in by_architecture(runs).items()}
     groups = {a: g for a, g in groups.items() if g}
     if not groups:
@@ -389,7 +317,7 @@ def fig_appearance(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     numbers, rows = {}, []
     for ax, (arch, items) in zip(axes[0], groups.items()):
         for k, key in enumerate(("on_hand_fixed_wrist", "on_hand")):
-            ms = [_mean_sem(np.concatenate([a[c][key] for a in items])) for c in CONDITIONS]
+            ms = [mean_sem(np.concatenate([a[c][key] for a in items])) for c in CONDITIONS]
             m, e = np.array(ms).T
             ax.bar(np.arange(3) + (k - 0.5) * 0.4, m, 0.4, yerr=e, capsize=2,
                    label="wrist fixed" if k == 0 else "wrist moving", color="0.6" if k == 0 else "C3")
@@ -401,7 +329,7 @@ def fig_appearance(runs: list[RunArtifacts], out_dir: Path) -> Figure:
     radius = next(iter(groups.values()))[0]["on_hand_radius_m"]
     axes[0, 0].set_ylabel(f"time with gaze within {radius * 100:g} cm of the palm")
     axes[0, 0].legend(fontsize=7)
-    paths = _save(fig, Path(out_dir), "appearance_robustness", ["architecture", "condition", "measure", "mean", "sem"],
+    paths = save_figure(fig, Path(out_dir), "appearance_robustness", ["architecture", "condition", "measure", "mean", "sem"],
                   rows)
     return Figure("appearance", paths, numbers)
 

@@ -11,7 +11,8 @@ import math
 from pathlib import Path
 
 from pursuit.config import to_dict
-from pursuit.reports.figures import FIGURES, LABELS, Figure, MissingArtifact, load_runs
+from pursuit.reports.artifacts import LABELS, Figure, MissingArtifact, load_runs
+from pursuit.reports.figures import FIGURES
 
 ALPHA = 0.05
 
