@@ -63,6 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
+    _add_tool_commands(sub)
+    _add_training_commands(sub)
+    _add_analysis_commands(sub)
+    return parser
+
+
+def _add_tool_commands(sub) -> None:
+    """config, render, bench, pretrain, stage2: settings, the scene, timings, stage-1 bases, a stage-2 check."""
     p = _command(sub, "config", help="show the settings")
     _add_config_args(p)
     p.add_argument("--list", action="store_true", help="every key with default, range and meaning")
@@ -110,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_stage2)
 
+
+def _add_training_commands(sub) -> None:
+    """train (one run, or several seeds together) and reproduce (the whole study)."""
     p = _command(sub, "train", help="train the model (or --resume a killed run)")
     p.add_argument("--out", help="new run folder")
     p.add_argument("--resume", metavar="RUN", help="continue this run exactly from its last checkpoint")
@@ -137,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-only", action="store_true", help="train the grid; analyse and report later")
     p.set_defaults(func=cmd_reproduce)
 
+
+def _add_analysis_commands(sub) -> None:
+    """analyse, figure, diagnose, evaluate: what trained runs show."""
     p = _command(sub, "analyse", help="run every analysis of the study on existing training runs")
     p.add_argument("runs", nargs="+", help="run folders (pursuit train --out RUN)")
     p.add_argument("--scale", choices=["smoke", "medium", "paper"], default="paper", help="the analyses' protocols")
@@ -175,7 +189,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "the run's; the change is recorded in the JSON)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
-    return parser
 
 
 def _expected_errors() -> dict[type, str]:

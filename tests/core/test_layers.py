@@ -1,4 +1,5 @@
-"""The package's layers follow the data flow: the import-linter contract in pyproject.toml holds."""
+"""The package's layers follow the data flow (the import-linter contract in pyproject.toml holds), and its modules
+and functions stay small enough to read."""
 
 import subprocess
 import sys
@@ -16,3 +17,23 @@ def test_no_module_imports_a_layer_above_its_own():
             f"sys.exit(lint_imports(config_filename={str(ROOT / 'pyproject.toml')!r}, no_cache=True, no_logo=True))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
+
+
+MAX_FILE_LINES, MAX_FUNCTION_LINES = 400, 60  # the README's "What is in the box": one job per module, a function fits a screen
+
+
+def test_every_module_and_function_stays_readable_in_size():
+    import ast
+
+    too_long = []
+    for path in sorted((ROOT / "src" / "pursuit").rglob("*.py")):
+        text = path.read_text()
+        name = path.relative_to(ROOT / "src")
+        if text.count("\n") > MAX_FILE_LINES:
+            too_long.append(f"{name}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_FUNCTION_LINES:
+                    too_long.append(f"{name}: {node.name} is {length} lines")
+    assert not too_long, "\n".join(too_long)

@@ -191,6 +191,20 @@ def fit_gabor(patch: np.ndarray) -> GaborFit:
     # Fit the standardised patch: the solver's tolerances are then independent of the basis vectors' scale.
     z = (patch - mean) / sd
 
+    best_p, best_cost = _multistart_fit(z, x, y)
+    r2 = float(1.0 - 2.0 * best_cost / float(z.size))  # z has unit variance, so SS_tot = N; cost = SS_res / 2
+
+    # Back to the patch's units: only the amplitude and offset depend on the standardisation.
+    best_p = best_p.copy()
+    best_p[0] *= sd
+    best_p[8] = best_p[8] * sd + mean
+    params = _wrap_params(best_p)
+    return GaborFit(params, r2, params.freq_cyc_per_px)
+
+
+def _multistart_fit(z: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    """Bounded least squares of the Gabor model on the standardised patch ``z`` from every phase start: the best
+    parameters (9,) and their cost (half the sum of squared residuals)."""
     start, lo, hi, amp_lin, ph_lin = _start(z, x, y)
 
     def residual(p: np.ndarray) -> np.ndarray:
@@ -217,15 +231,7 @@ def fit_gabor(patch: np.ndarray) -> GaborFit:
     if best.status == 0:  # stopped by max_nfev, not converged
         polished = solve(best.x, POLISH_NFEV)
         best = polished if polished.cost <= best.cost else best
-    best_p, best_cost = best.x, best.cost
-    r2 = float(1.0 - 2.0 * best_cost / float(z.size))  # z has unit variance, so SS_tot = N; cost = SS_res / 2
-
-    # Back to the patch's units: only the amplitude and offset depend on the standardisation.
-    best_p = best_p.copy()
-    best_p[0] *= sd
-    best_p[8] = best_p[8] * sd + mean
-    params = _wrap_params(best_p)
-    return GaborFit(params, r2, params.freq_cyc_per_px)
+    return best.x, float(best.cost)
 
 
 def fit_bases(bases: np.ndarray) -> dict[str, np.ndarray]:
