@@ -14,6 +14,7 @@ Errors are :class:`ConfigError` and always name the dotted key and the allowed r
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import tomllib
@@ -21,11 +22,13 @@ import types
 import typing
 from dataclasses import MISSING, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
+from typing import Any, ClassVar, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import tomli_w
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
+_WARNED_RETIRED: set[str] = set()
 
 
 class ConfigError(ValueError):
@@ -79,8 +82,12 @@ def _check_bounds(key: str, value: Any, meta: dict) -> None:
 class Validated:
     """Mixin for config dataclasses: checks every field's type and bounds after construction.
 
-    Subclasses may define ``_check(self)`` for cross-field rules; raise :class:`ConfigError` there.
+    Subclasses may define ``_check(self)`` for cross-field rules; raise :class:`ConfigError` there, and
+    ``RETIRED: ClassVar[dict[str, str]]``, settings that no longer exist with the reason: saved configs that still
+    hold one load with a warning (the key did nothing), and ``--set`` on one is an error that gives the reason.
     """
+
+    RETIRED: ClassVar[dict[str, str]] = {}
 
     def __post_init__(self) -> None:
         hints = get_type_hints(type(self))
@@ -187,6 +194,12 @@ def from_dict(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
         raise ConfigError(f"{where}must be a table of settings (key = value), got {type(data).__name__} {data!r:.60}")
     hints = get_type_hints(cls)
     known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
+    retired = getattr(cls, "RETIRED", {})
+    for key in [k for k in data if k in retired and k not in known]:
+        if prefix + key not in _WARNED_RETIRED:  # once per process: every checkpoint of an old run holds it
+            _WARNED_RETIRED.add(prefix + key)
+            log.warning("ignoring the retired setting %s%s (%s)", prefix, key, retired[key])
+        data = {k: v for k, v in data.items() if k != key}
     for key in data:
         if key not in known:
             allowed = ", ".join(sorted(known))
@@ -212,6 +225,19 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+def _refuse_retired(cls: type, key: str) -> None:
+    """ConfigError with the reason when the dotted ``key`` names a retired setting of ``cls``'s tree."""
+    *path, last = key.split(".")
+    for part in path:
+        tp = get_type_hints(cls).get(part) if is_dataclass(cls) else None
+        if tp is None or not is_dataclass(tp):
+            return  # not a table: _set_dotted names the unknown key
+        cls = tp
+    reason = getattr(cls, "RETIRED", {}).get(last)
+    if reason is not None:
+        raise ConfigError(f"{key} was removed: {reason}")
+
+
 def parse_value(text: str) -> Any:
     """Parse a command-line value with TOML rules (``0.5``, ``true``, ``[1, 2]``, ``"x"``); bare words are strings."""
     try:
@@ -228,6 +254,7 @@ def apply_overrides(cfg: T, overrides: list[str]) -> T:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key=value")
         key, text = item.split("=", 1)
+        _refuse_retired(type(cfg), key.strip())
         _set_dotted(data, key.strip(), parse_value(text.strip()))
     return from_dict(type(cfg), data)
 

@@ -23,7 +23,8 @@ from pursuit.config import ConfigError, Validated, param
 class ScheduleConfig(Validated):
     """Training curriculum lengths, in iterations (40 ms each)."""
 
-    total_it: int = param(400_000, low=1, doc="training iterations")
+    RETIRED = {"total_it": "it was read by nothing; train.iterations sets a run's length"}
+
     session_it: int = param(5_000, low=1, doc="length of one session (type 1 or 2)")
     reset_it: int = param(500, low=1, doc="new texture + eye reset to home at rest every this many iterations")
     first_session_type: Literal[1, 2] = param(1, doc="type of the session that starts at it = 0")
@@ -32,12 +33,6 @@ class ScheduleConfig(Validated):
         if self.session_it % self.reset_it:
             # A reset period that does not divide the session would let one texture span two session types.
             raise ConfigError(f"session_it = {self.session_it} must be a multiple of reset_it = {self.reset_it}")
-
-    @property
-    def n_sessions(self) -> int:
-        """Number of (possibly partial) sessions in the run."""
-        return -(-self.total_it // self.session_it)
-
 
 def session_index(cfg: ScheduleConfig, it: int | np.ndarray) -> int | np.ndarray:
     """0-based session number of iteration ``it`` (scalar or array)."""
