@@ -113,10 +113,27 @@ def test_plane_moves_and_resizes(backend, request, pose):
         r.set_texture(np.full((8, 8), 0.5, np.float32))
 
 
+def test_a_child_process_trusts_its_parents_gl_probe_only_for_the_same_platform(monkeypatch):
+    """A probe costs a subprocess (0.6 s); world processes and study workers inherit the parent's result through
+    the environment, but only while MUJOCO_GL still names the platform that was probed."""
+    import pursuit.world.render as render
+
+    probed = []
+    monkeypatch.setattr(render, "_probe", lambda platform: probed.append(platform) or "")
+    for mujoco_gl, expected_probes in (("osmesa", []), ("egl", ["egl"])):
+        monkeypatch.setattr(render, "_gl_platform", None)
+        monkeypatch.setenv("MUJOCO_GL", mujoco_gl)
+        monkeypatch.setenv(render._PROBED_ENV, "osmesa")
+        probed.clear()
+        assert render.require_mujoco_gl() == mujoco_gl
+        assert probed == expected_probes
+
+
 def test_make_renderer_auto_falls_back_to_pybullet(monkeypatch, robot):
     import pursuit.world.render as render
 
     monkeypatch.setattr(render, "_gl_platform", None)
+    monkeypatch.delenv(render._PROBED_ENV, raising=False)
     monkeypatch.setattr(render, "_probe", lambda platform: "libEGL.so.1: cannot open shared object file")
     with pytest.raises(MujocoUnavailable, match="libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0"):
         render.require_mujoco_gl()

@@ -29,6 +29,7 @@ _PROBE = (
     "r.free(); c.free()"
 )
 _gl_platform: str | None = None  # the MUJOCO_GL value that worked in this process, once probed
+_PROBED_ENV = "PURSUIT_MUJOCO_GL_PROBED"  # set with MUJOCO_GL after a probe, so that child processes trust it
 
 
 class MujocoUnavailable(RuntimeError):
@@ -64,6 +65,10 @@ def require_mujoco_gl() -> str:
     global _gl_platform
     if _gl_platform is not None:
         return _gl_platform
+    inherited = os.environ.get(_PROBED_ENV)
+    if inherited and inherited == os.environ.get("MUJOCO_GL"):  # a parent process probed it (world processes,
+        _gl_platform = inherited                                 # study workers): 0.6 s saved per process
+        return inherited
     if "mujoco" in sys.modules:  # already imported by someone else: its platform is fixed
         candidates = [os.environ.get("MUJOCO_GL", "glfw")]
     else:
@@ -72,7 +77,7 @@ def require_mujoco_gl() -> str:
     for platform in candidates:
         err = _probe(platform)
         if not err:
-            os.environ.update(_gl_env(platform))
+            os.environ.update({**_gl_env(platform), _PROBED_ENV: platform})
             _gl_platform = platform
             return platform
         errors.append(f"MUJOCO_GL={platform}: {err}")
