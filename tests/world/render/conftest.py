@@ -15,7 +15,7 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         callspec = getattr(item, "callspec", None)
         uses_mj = "mj" in getattr(item, "fixturenames", ()) or (callspec and callspec.params.get("backend") == "mj")
-        if "world_render" in str(item.path) and uses_mj:
+        if item.path.parent.name == "render" and uses_mj:
             item.add_marker(pytest.mark.mujoco)
 
 
