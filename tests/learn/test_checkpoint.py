@@ -32,3 +32,56 @@ def test_errors_name_the_problem(tmp_path):
         load_checkpoint(foreign, kind="resume")
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "nope.pt", kind="resume")
+
+
+def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the_same_learner(tmp_path):
+    """learn/migrate.py: the old layouts (one step counter for all scales, one reset flag per env, statistics and
+    policy stream without a trial axis, no E[δ²]) are brought to version 2 on reading; nothing else changes."""
+    from pursuit.learn.checkpoint import FORMAT
+    from pursuit.learn.loop import init_learner, learner_step
+    from pursuit.learn.run import learner_state_dict, load_learner_state
+
+    from .test_train_evaluate import short_config
+
+    lcfg = short_config().learner
+    st = init_learner(lcfg, 0)
+    windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(1))
+    for _ in range(3):  # counters and statistics past their initial values
+        _, st = learner_step(lcfg, st, windows, torch.randn(1, 16, generator=st.policy_gens[0]), torch.tensor([False]))
+    new = learner_state_dict(st)
+    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k != "td_sq_ema"},
+           "policy_gen": new["policy_gen"][0]}
+    for name in ("visual_norm", "proprio_norm"):
+        old[name] = {**new[name], "mean": new[name]["mean"][0], "var": new[name]["var"][0], "count": new[name]["count"][0]}
+    enc = dict(new["encoder"])
+    enc["predictor"] = {**enc["predictor"], "step": enc["predictor"]["step"][0]}
+    enc["stage2"] = {**enc["stage2"], "cov_count": enc["stage2"]["cov_count"][0], "fresh": enc["stage2"]["fresh"][:, 0]}
+    old["encoder"] = enc
+    path = tmp_path / "v1.pt"
+    torch.save({"format": FORMAT, "version": 1, "kind": "evaluation", "architecture": "predictive", "learner": old}, path)
+
+    data = load_checkpoint(path, kind="evaluation")
+    assert data["version"] == 2
+    loaded = learner_state_dict(load_learner_state(data["learner"]))
+    assert not loaded["nac"]["td_sq_ema"].any()  # E[δ²] starts at 0, as in a new run
+    loaded["nac"]["td_sq_ema"] = new["nac"]["td_sq_ema"]
+
+    def flat(d, prefix=""):
+        for k, v in d.items():
+            yield from flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [(prefix + k, v)]
+
+    a, b = dict(flat(new)), dict(flat(loaded))
+    assert a.keys() == b.keys()
+    def same(x, y):
+        return x is None and y is None or x is not None and y is not None and x.shape == y.shape and torch.equal(x, y)
+
+    assert [k for k in a if not same(a[k], b[k])] == []
+
+
+def test_a_checkpoint_of_a_newer_format_is_refused_naming_the_versions(tmp_path):
+    from pursuit.learn.checkpoint import FORMAT
+
+    path = tmp_path / "v9.pt"
+    torch.save({"format": FORMAT, "version": 9, "kind": "resume"}, path)
+    with pytest.raises(CheckpointError, match="format version 9; this pursuit reads versions 1 and 2"):
+        load_checkpoint(path, kind="resume")

@@ -74,7 +74,7 @@ class NacState:
     feature_sq_ema: Tensor  # (B,) E‖f‖²
     psi_sq_ema: Tensor  # (B,) E‖ψ‖²
     n_updates: Tensor  # (B,) int64
-    td_sq_ema: Tensor | None = None  # (B,) E[δ²] for ``td_normalise`` (None in checkpoints from before it)
+    td_sq_ema: Tensor  # (B,) E[δ²] for ``td_normalise``
 
 
 def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") -> NacState:
@@ -138,8 +138,7 @@ def nac_update(
     fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
     if cfg.joint_axes:
         fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)
-    td_sq = state.td_sq_ema if state.td_sq_ema is not None else torch.zeros_like(delta)
-    td_sq = _ema(cfg, td_sq, delta.square(), n)
+    td_sq = _ema(cfg, state.td_sq_ema, delta.square(), n)
     actor_delta = delta / td_sq.sqrt().clamp_min(1e-6) if cfg.td_normalise else delta
     if cfg.actor_rule == "natural":
         advantage = state.advantage + (alpha_n[:, None] * (actor_delta[:, None] - fit))[..., None] * psi_prev
@@ -156,7 +155,7 @@ def nac_update(
         feature_sq_ema=torch.where(keep, f_ema, state.feature_sq_ema),
         psi_sq_ema=torch.where(keep, psi_ema, state.psi_sq_ema),
         n_updates=n + keep.to(n.dtype),
-        td_sq_ema=torch.where(keep, td_sq, state.td_sq_ema if state.td_sq_ema is not None else td_sq),
+        td_sq_ema=torch.where(keep, td_sq, state.td_sq_ema),
     )
     residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),

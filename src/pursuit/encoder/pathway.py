@@ -280,28 +280,18 @@ def state_dict(state: Any) -> dict[str, Any]:
 
 
 def load_state(d: dict[str, Any], device: str | torch.device | None = None) -> EncoderState:
-    """Inverse of :func:`state_dict`."""
+    """Inverse of :func:`state_dict` (the current layout; learn/migrate.py brings older checkpoints to it)."""
     def mv(t: Tensor) -> Tensor:
         return t if device is None else t.to(device)
 
     top = {k: mv(v) for k, v in d.items() if isinstance(v, Tensor)}
     st = EncoderState(stage1=gs.load_state(d["stage1"], device), **top)
-    n_scales = st.stage1.bases.shape[0]
-
-    def per_scale(t: Tensor) -> Tensor:  # files written before the trial axis hold one counter for all scales
-        return t.reshape(-1).expand(n_scales).clone() if t.numel() == 1 and n_scales > 1 else t
-
     if "predictor" in d:
-        t = {k: mv(v) for k, v in d["predictor"].items()}
-        st = replace(st, predictor=pred.PredictorState(**{**t, "step": per_scale(t["step"])}))
+        st = replace(st, predictor=pred.PredictorState(**{k: mv(v) for k, v in d["predictor"].items()}))
     if "sparse" in d:
-        t = {k: mv(v) for k, v in d["sparse"].items()}
-        st = replace(st, sparse=sc.SparseState(**{**t, "step": per_scale(t["step"])}))
+        st = replace(st, sparse=sc.SparseState(**{k: mv(v) for k, v in d["sparse"].items()}))
     if "stage2" in d:
         t2 = {k: mv(v) for k, v in d["stage2"].items() if isinstance(v, Tensor)}
-        fresh = t2["fresh"]
-        t2.update(cov_count=per_scale(t2["cov_count"]),
-                  fresh=fresh[:, None].expand(-1, n_scales).clone() if fresh.dim() == 1 else fresh)
         st = replace(st, stage2=s2.Stage2State(gassom=gs.load_state(d["stage2"]["gassom"], device), **t2))
     return st
 

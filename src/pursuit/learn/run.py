@@ -65,25 +65,16 @@ def _generator(state: torch.Tensor) -> torch.Generator:
     return gen
 
 
-def _norm_state(d: dict) -> feat.NormState:
-    st = feat.NormState(**d)
-    if st.mean.dim() == 1:  # written before the statistics were kept per trial: one trial
-        st = feat.NormState(mean=st.mean[None], var=st.var[None], count=st.count.reshape(1))
-    return st
-
-
 def load_learner_state(d: dict) -> LearnerState:
-    gens = d["policy_gen"]
-    gens = [gens] if gens.dim() == 1 else list(gens)  # one (L,) state in files written before the trial axis
     return LearnerState(
         encoder=pathway.load_state(d["encoder"]),
         nac=NacState(**d["nac"]),
-        visual_norm=_norm_state(d["visual_norm"]),
-        proprio_norm=_norm_state(d["proprio_norm"]),
+        visual_norm=feat.NormState(**d["visual_norm"]),
+        proprio_norm=feat.NormState(**d["proprio_norm"]),
         features_prev=d["features_prev"],
         psi_prev=d["psi_prev"],
         has_prev=d["has_prev"],
-        policy_gens=tuple(_generator(g) for g in gens),
+        policy_gens=tuple(_generator(g) for g in d["policy_gen"]),
     )
 
 

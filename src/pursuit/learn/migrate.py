@@ -1,0 +1,58 @@
+"""Learn layer, checkpoint migration: a version-1 checkpoint's learner brought to the version-2 layout, in one place.
+
+Version 1 was written while the learner's layout still changed: files from before the trial axis hold one step
+counter for all scales, one stage-2 reset flag per env, normaliser statistics and a policy stream without a trial
+axis; files from before ``td_normalise`` lack E[δ²]. Version-1 files written later already have the version-2
+layout, and this leaves them as they are. Version 2 is that layout, required of every file, so the learner's
+loaders (:func:`pursuit.learn.run.load_learner_state`, :func:`pursuit.encoder.pathway.load_state`) hold no special
+cases. (:func:`pursuit.encoder.gassom.load_state` still fills in what a shipped stage-1 bases file leaves out, a
+per-scale step counter and the transition statistics: that is the bases file's format, not an old checkpoint's.)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor
+
+
+def migrate_v1(data: dict[str, Any]) -> dict[str, Any]:
+    """A version-1 checkpoint (the dict :func:`pursuit.learn.checkpoint.load_checkpoint` read) as version 2."""
+    out = {**data, "version": 2}
+    if "learner" in data:
+        out["learner"] = _learner(data["learner"])
+    return out
+
+
+def _learner(d: dict[str, Any]) -> dict[str, Any]:
+    d = {**d, "encoder": _encoder(d["encoder"])}
+    nac = d["nac"]
+    if "td_sq_ema" not in nac:  # E[δ²] starts at 0, as in a new run
+        d["nac"] = {**nac, "td_sq_ema": torch.zeros_like(nac["average_reward"])}
+    for name in ("visual_norm", "proprio_norm"):
+        norm = d[name]
+        if norm["mean"].dim() == 1:  # statistics of one trial, without the trial axis
+            d[name] = {**norm, "mean": norm["mean"][None], "var": norm["var"][None], "count": norm["count"].reshape(1)}
+    if d["policy_gen"].dim() == 1:  # one (L,) generator state, without the trial axis
+        d["policy_gen"] = d["policy_gen"][None]
+    return d
+
+
+def _encoder(d: dict[str, Any]) -> dict[str, Any]:
+    n_scales = d["stage1"]["bases"].shape[0]
+
+    def per_scale(counter: Tensor) -> Tensor:  # one counter for all scales -> one per scale
+        return counter.reshape(-1).expand(n_scales).clone() if counter.numel() == 1 and n_scales > 1 else counter
+
+    d = dict(d)
+    for part in ("predictor", "sparse"):
+        if part in d:
+            d[part] = {**d[part], "step": per_scale(d[part]["step"])}
+    if "stage2" in d:
+        s2 = dict(d["stage2"])
+        s2["cov_count"] = per_scale(s2["cov_count"])
+        if s2["fresh"].dim() == 1:  # one reset flag per env -> one per env and scale
+            s2["fresh"] = s2["fresh"][:, None].expand(-1, n_scales).clone()
+        d["stage2"] = s2
+    return d
