@@ -3,9 +3,8 @@ beside one alone, all through the real training loop."""
 
 import math
 
-from pursuit.bench import bench_trials
+from pursuit.bench import bench_trials, format_trials
 from pursuit.cli import main
-from pursuit.commands import _format_trials
 
 
 def test_bench_trials_reports_per_trial_iteration_beside_a_single_trial():
@@ -18,7 +17,7 @@ def test_bench_trials_reports_per_trial_iteration_beside_a_single_trial():
         assert mode["speedup"] > 0
     hidden = row["modes"]["batched_world_processes"]["world_hidden"]
     assert math.isfinite(hidden) and hidden <= 1.0  # a share of the worlds' work: at most all of it is hidden
-    lines = _format_trials("pybullet", result)
+    lines = format_trials("pybullet", result)
     assert len(lines) == 4 and f"world hidden {hidden:.0%}" in lines[3]
 
 
