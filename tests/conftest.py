@@ -13,6 +13,15 @@ from pursuit.world.schedule import ScheduleConfig
 from pursuit.world.textures import TextureConfig
 
 
+@pytest.fixture
+def one_thread():
+    """torch on one thread for the test, restored after it (folders that share the machine with training runs)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 class Killed(Exception):
     """Raised by :func:`train_killed_at`'s callback: training ends there with no tidying up, as under kill -9."""
 
