@@ -88,11 +88,13 @@ def init_predictor(
 def _apply_2x2(m: Tensor, v: Tensor) -> Tensor:
     """M·v per node for every patch: m (B,S,N,4) row-major 2x2, v (B,S,P,N,2) -> (B,S,P,N,2).
 
-    Written as component multiply-adds: 2-3x faster on a CPU than 512 tiny batched GEMMs or an einsum.
+    As diag(M)·v + antidiag(M)·swap(v): three contiguous passes over the patches, about 1.8x faster on a CPU than
+    component multiply-adds on strided halves joined by a stack (which were 2-3x faster than 512 tiny batched GEMMs
+    or an einsum); equal to them to float32 round-off (tested).
     """
-    m = m[:, :, None]  # (B,S,1,N,4)
-    v0, v1 = v[..., 0], v[..., 1]
-    return torch.stack([m[..., 0] * v0 + m[..., 1] * v1, m[..., 2] * v0 + m[..., 3] * v1], dim=-1)
+    diagonal = m[..., [0, 3]][:, :, None]  # (B,S,1,N,2): alpha, delta
+    anti = m[..., [1, 2]][:, :, None]  # (B,S,1,N,2): beta, gamma
+    return torch.addcmul(diagonal * v, anti, v.roll(1, -1))  # roll = swap on a size-2 axis, 2x faster than flip
 
 
 def forward(state: PredictorState, p_prev: Tensor, u: Tensor) -> PredictorForward:
@@ -175,13 +177,21 @@ def update_predictor(
     e0, e1, q0, q1 = err[..., 0], err[..., 1], p_prev[..., 0], p_prev[..., 1]  # (B,S,P,N) each
     g_mat = torch.stack([(e0 * q0).sum(2), (e0 * q1).sum(2), (e1 * q0).sum(2), (e1 * q1).sum(2)], -1)
     g_mat = g_mat * (2.0 / n_p)  # dL/dM = (2/P) Σ_i e_i p_i(t-1)ᵀ, row-major (B,S,N,4)
-    g_w2 = torch.einsum("bs,bsnh,bsno->snho", w, fwd.hidden, g_mat)
-    g_b2 = torch.einsum("bs,bsno->sno", w, g_mat)
     g_pre = torch.einsum("bsno,snho->bsnh", g_mat, state.w2) * (1 - fwd.hidden.square())  # back through tanh
-    g_w1 = torch.einsum("bs,bsi,bsnh->snih", w, u, g_pre)
-    g_b1 = torch.einsum("bs,bsnh->snh", w, g_pre)
     eta = _step_size(cfg, p_prev, fwd.hidden, u, w)  # (S,N,1,1)
-    new = [state.w1 - eta * g_w1, state.b1 - eta[..., 0] * g_b1, state.w2 - eta * g_w2, state.b2 - eta[..., 0] * g_b2]
+    # the step and the env weights go onto the small output-side factors first, so that each large weight tensor is
+    # updated by one outer product and one pass (addcmul when one env: no (S,N,I,H) gradient is materialised)
+    step_out = (w[..., None, None] * eta[..., 0]) * g_mat  # (B,S,N,4)
+    step_pre = (w[..., None, None] * eta[..., 0]) * g_pre  # (B,S,N,H)
+    b2 = state.b2 - step_out.sum(0)
+    b1 = state.b1 - step_pre.sum(0)
+    if b == 1:
+        w2 = torch.addcmul(state.w2, fwd.hidden[0, ..., :, None], step_out[0, ..., None, :], value=-1)
+        w1 = torch.addcmul(state.w1, u[0, :, None, :, None], step_pre[0, :, :, None, :], value=-1)
+    else:
+        w2 = state.w2 - torch.einsum("bsnh,bsno->snho", fwd.hidden, step_out)
+        w1 = state.w1 - torch.einsum("bsi,bsnh->snih", u, step_pre)
+    new = [w1, b1, w2, b2]
     if not bool(learns.all()):  # a scale with no sample keeps its exact parameters (the step there is not 0·finite)
         old = [state.w1, state.b1, state.w2, state.b2]
         new = [torch.where(learns.view(-1, *([1] * (o.dim() - 1))), n, o) for n, o in zip(new, old, strict=True)]

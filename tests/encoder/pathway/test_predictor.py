@@ -2,6 +2,7 @@
 
 from dataclasses import replace
 
+import pytest
 import torch
 
 from pursuit.encoder import predictor as pr
@@ -39,17 +40,18 @@ def _loop_reference(st, p_prev, p, u, eta):
     return preds, out
 
 
-def test_batched_equals_loop_over_nodes():
+@pytest.mark.parametrize("n_envs", [1, 2])  # one env takes the fused addcmul update, several the einsum
+def test_batched_equals_loop_over_nodes(n_envs):
     g = torch.Generator().manual_seed(1)
     cfg = pr.PredictorConfig(step_rule="per_node", eta0=0.3, init_out_scale=0.3, n_hidden=5)
     st = pr.init_predictor(cfg, 2, 3, g)
     st = replace(st, **{k: getattr(st, k).double() for k in ("w1", "b1", "w2", "b2")})
-    p_prev = torch.randn(2, 2, 4, 3, 2, generator=g, dtype=torch.float64)
-    p = torch.randn(2, 2, 4, 3, 2, generator=g, dtype=torch.float64)
-    u = torch.randn(2, 12, generator=g, dtype=torch.float64)
+    p_prev = torch.randn(n_envs, 2, 4, 3, 2, generator=g, dtype=torch.float64)
+    p = torch.randn(n_envs, 2, 4, 3, 2, generator=g, dtype=torch.float64)
+    u = torch.randn(n_envs, 12, generator=g, dtype=torch.float64)
     fwd = pr.forward(st, p_prev, u)
     new = pr.update_predictor(cfg, st, fwd, p_prev, p, u)
-    w = torch.full((2, 2), 0.5, dtype=torch.float64)  # (B,S) env weights
+    w = torch.full((n_envs, 2), 1.0 / n_envs, dtype=torch.float64)  # (B,S) env weights
     eta = pr._step_size(cfg, p_prev, fwd.hidden, pr.per_scale_input(u, 2), w)[..., 0, 0]
     preds, ref = _loop_reference(st, p_prev, p, u, eta)
     assert torch.allclose(fwd.p_hat, preds, atol=1e-12)
