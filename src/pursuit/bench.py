@@ -79,9 +79,13 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
                                                  device=dev), "device": str(dev)} for a in architectures}
     if "training" in parts:
         threads = torch.get_num_threads()
-        report["training"] = {b: _guard(lambda b_, n_: {"backend": b_, "architecture": "predictive",
-                                                          **bench_loop(b_, [0], n_, threads=threads)},
-                                        b, max(20, n_steps // 2)) for b in backends}
+        report["training"] = {}
+        for b in backends:  # the plain loop, then the world in its own process, rendering while the learner learns
+            for name, piped in ((b, False), (f"{b}, world process", True)):
+                report["training"][name] = _guard(
+                    lambda b_, n_, piped=piped: {"backend": b_, "architecture": "predictive",
+                                                 **bench_loop(b_, [0], n_, threads=threads, world_processes=piped)},
+                    b, max(20, n_steps // 2))
         _add_limits(report)
     if trials > 1:
         report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms, device), b, max(20, n_steps // 2))
@@ -125,10 +129,11 @@ def _add_limits(report: dict) -> None:
 
     gflops = report["machine"]["matmul_encoder_shape_gflops"]
     arithmetic_ms = encoder_flops(EncoderConfig()) / 1e9 / gflops * 1e3
-    for backend, row in report["training"].items():
-        render = report.get("world", {}).get(backend, {}).get("render_window_ms")
+    for row in report["training"].values():
+        render = report.get("world", {}).get(row.get("backend"), {}).get("render_window_ms")
         if "iteration_ms" in row and render is not None:
-            row["limit_ms"] = arithmetic_ms + render
+            # a world in its own process renders on another core while the learner learns: off the critical path
+            row["limit_ms"] = arithmetic_ms + (0.0 if row["world_processes"] else render)
             row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
 
 

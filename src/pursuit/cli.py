@@ -131,7 +131,8 @@ def _add_training_commands(sub) -> None:
                    "folder OUT/seed<k> each, each exactly as if trained alone; --resume OUT continues them")
     p.add_argument("--groups", type=int, default=1, help="with --seeds: learner batches that take turns")
     p.add_argument("--world-processes", action="store_true",
-                   help="run each world in its own process, rendering while the learner computes")
+                   help="run each world in its own process, rendering while the learner learns (one run too; needs a "
+                   "free core per world)")
     p.add_argument("--iterations", type=int)
     p.add_argument("--quiet", action="store_true", help="log lines instead of a progress bar")
     p.set_defaults(func=cmd_train)

@@ -26,3 +26,19 @@ def test_bench_refuses_zero_trials_and_unknown_forms(capsys):
     assert "--trials must be at least 1" in capsys.readouterr().err
     assert main(["bench", "--trials", "2", "--forms", "half", "--parts", "world"]) == 2
     assert "--forms takes full and/or span" in capsys.readouterr().err
+
+
+def test_a_world_process_takes_the_render_off_the_training_limit():
+    from pursuit.bench import _add_limits, format_report
+
+    report = {"machine": {"matmul_square_gflops": 100.0, "matmul_encoder_shape_gflops": 100.0, "torch_threads": 1},
+              "world": {"mujoco": {"render_window_ms": 2.0}},
+              "training": {"mujoco": {"backend": "mujoco", "world_processes": False, "iteration_ms": 30.0},
+                           "mujoco, world process": {"backend": "mujoco", "world_processes": True, "iteration_ms": 25.0},
+                           "pybullet": {"error": "no display"}}}
+    _add_limits(report)
+    plain, piped = report["training"]["mujoco"], report["training"]["mujoco, world process"]
+    assert math.isclose(plain["limit_ms"] - piped["limit_ms"], 2.0)  # the render, hidden behind the learner
+    assert math.isclose(piped["ratio_to_limit"], 25.0 / piped["limit_ms"])
+    text = format_report(report)
+    assert "training mujoco, world process: iteration_ms 25.00" in text and "training pybullet: unavailable" in text

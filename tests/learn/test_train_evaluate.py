@@ -84,17 +84,17 @@ def test_divergence_stops_with_a_clear_message_and_keeps_checkpoints(tmp_path, m
     import pursuit.learn.train as train_mod
     from pursuit.learn.train import DivergenceError
 
-    real = train_mod.learner_step
+    real = train_mod.learner_decide
     calls = {"n": 0}
 
     def poisoned(*args, **kw):
-        decision, st = real(*args, **kw)
+        decision, finish = real(*args, **kw)
         calls["n"] += 1
         if calls["n"] == 55:  # after the resume checkpoint at 40
             decision.td_error[:] = float("nan")
-        return decision, st
+        return decision, finish
 
-    monkeypatch.setattr(train_mod, "learner_step", poisoned)
+    monkeypatch.setattr(train_mod, "learner_decide", poisoned)
     with pytest.raises(DivergenceError, match="iteration 54: TD error became NaN"):
         train(tmp_path / "r", short_config(), progress=False)
     assert load_checkpoint(tmp_path / "r" / RESUME_FILE, kind="resume")["iteration"] == 40
@@ -119,6 +119,16 @@ def test_trials_trained_together_equal_trials_trained_alone(tmp_path, groups, wo
             assert learner_diff(list_eval_checkpoints(together[i])[it], path) == [], (i, it)
         assert learner_diff(together[i] / RESUME_FILE, alone / RESUME_FILE, kind="resume") == [], i
     assert run_metrics(together[0]) != run_metrics(together[1])  # two different trials, not one trial twice
+
+
+def test_one_trial_learning_while_its_world_renders_equals_the_plain_loop(tmp_path, uninterrupted, learner_diff,
+                                                                          run_metrics):
+    """B = 1 with a world process: the world renders t+1 while the learner's updates of t run (docs/speed.md)."""
+    run = tmp_path / "piped"
+    train_trials([run], [replace(short_config(), seed=5)], progress=False, world_processes=True)
+    alone = uninterrupted(seed=5)
+    assert run_metrics(run) == run_metrics(alone)
+    assert learner_diff(run / RESUME_FILE, alone / RESUME_FILE, kind="resume") == []
 
 
 def test_trials_together_must_differ_only_in_the_seed(tmp_path):

@@ -18,6 +18,7 @@ Each trial's arithmetic is then the same as when it runs alone, and so is its re
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields, is_dataclass, replace
 from typing import Any, Literal, NamedTuple
 
@@ -173,32 +174,43 @@ def stage2_bases(state: EncoderState) -> Tensor:
 
 
 def _stage2_input(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tensor, p: Tensor, p_prev: Tensor,
-                  u: Tensor, keep: Tensor) -> tuple[Tensor, EncoderState, dict[str, Tensor]]:
-    """Raw stage-2 input r (see :func:`_in_map`); the predictor predicts (Eq. 3) and learns on the way."""
+                  u: Tensor, keep: Tensor) -> tuple[Tensor, Callable[[EncoderState], EncoderState], dict[str, Tensor]]:
+    """Raw stage-2 input r (see :func:`_in_map`), the predictor's learning (a call on the state) and diagnostics;
+    the predictor predicts (Eq. 3) now and learns when the call is made."""
     if cfg.architecture != "predictive":
-        return torch.cat([x, x_prev], dim=-1), st, {}
+        return torch.cat([x, x_prev], dim=-1), lambda st: st, {}
     fwd = pred.forward(st.predictor, p_prev, u)
     q = torch.where(keep[:, :, None, None, None], fwd.p_hat, p)  # p_hat = p right after a reset (docs/model.md §4)
     diag = {"pred_gain": pred.prediction_gain(fwd.p_hat, p_prev, p, keep)}  # streams with a real p(t-1) only
-    if bool(keep.any()):
-        st = replace(st, predictor=pred.update_predictor(cfg.predictor, st.predictor, fwd, p_prev, p, u, keep))
-    return torch.cat([x, q.flatten(-2)], dim=-1), st, diag
+
+    def learn(new: EncoderState) -> EncoderState:
+        if not bool(keep.any()):
+            return new
+        return replace(new, predictor=pred.update_predictor(cfg.predictor, st.predictor, fwd, p_prev, p, u, keep))
+
+    return torch.cat([x, q.flatten(-2)], dim=-1), learn, diag
 
 
 def _visual(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tensor, p: Tensor, p_prev: Tensor,
-            u: Tensor, keep: Tensor) -> tuple[Tensor, Tensor | None, EncoderState, dict[str, Tensor]]:
-    """phi_v (B,512), the optional sparse-coding reward and the updated learned parts, from the folded
-    (1, B·S, ...) inputs and ``keep`` (1, B·S) (module docstring)."""
+            u: Tensor, keep: Tensor) -> tuple[Tensor, Tensor | None, Callable[[EncoderState], EncoderState],
+                                              dict[str, Tensor]]:
+    """phi_v (B,512), the optional sparse-coding reward, the learning of the learned parts (a call that applies
+    it to a state) and diagnostics, from the folded (1, B·S, ...) inputs and ``keep`` (1, B·S) (module
+    docstring). The sparse coder learns as it encodes (its features come from the coefficients it fits)."""
     n_trials = st.fresh.shape[0]
     if cfg.architecture == "sparse_coding":
         z = sc.patch_pairs(x, x_prev)
         out, sp = sc.sparse_step(cfg.sparse, st.sparse, z, keep)
         r = sc.recon_reward(_unfold(z, n_trials), _unfold(out.residual, n_trials)) if cfg.reward == "sc_recon" else None
-        return out.features.view(n_trials, -1), r, replace(st, sparse=sp), {}
-    r, st, diag = _stage2_input(cfg, st, x, x_prev, p, p_prev, u, keep)
-    out2, st2 = s2.stage2_step(stage2_config(cfg), st.stage2, r, keep)
+        return out.features.view(n_trials, -1), r, lambda new: replace(new, sparse=sp), {}
+    r, learn_predictor, diag = _stage2_input(cfg, st, x, x_prev, p, p_prev, u, keep)
+    out2, learn_stage2 = s2.stage2_encode(stage2_config(cfg), st.stage2, r, keep)
     diag.update(s2_entropy=out2.entropy, s2_switch_rate=out2.switch_rate)
-    return feat.visual_features(_unfold(out2.energy, n_trials)), None, replace(st, stage2=st2), diag
+
+    def learn(new: EncoderState) -> EncoderState:
+        return replace(learn_predictor(new), stage2=learn_stage2())
+
+    return feat.visual_features(_unfold(out2.energy, n_trials)), None, learn, diag
 
 
 def _fold(t: Tensor) -> Tensor:
@@ -225,6 +237,17 @@ def encode_step(
     Returns:
         (output, new state).
     """
+    out, learn = encode(cfg, state, windows, u)
+    return out, learn()
+
+
+def encode(
+    cfg: EncoderConfig, state: EncoderState, windows: Tensor, u: Tensor
+) -> tuple[EncoderOutput, Callable[[], EncoderState]]:
+    """:func:`encode_step` in two parts: the output now, and the learning (predictor and stage-2 steps) as a call
+    that returns the new state, so that the action can be chosen, and the world set moving, before the learning
+    runs (docs/speed.md, "The render off the critical path"). ``encode(...)[1]()`` is exactly the state
+    :func:`encode_step` returns."""
     n_trials = state.fresh.shape[0]
     if windows.shape[0] != n_trials or u.shape[0] != n_trials:
         raise ValueError(f"encode_step: the encoder holds {n_trials} trial(s) but got windows {tuple(windows.shape)} "
@@ -237,12 +260,15 @@ def encode_step(
     x_prev = torch.where(keep_streams[:, :, None, None], state.x_prev, x)
     r = feat.reward(_unfold(p, n_trials), _unfold(p_prev, n_trials))  # (B,) Eq. 11-12; exactly 0 on fresh streams
     u_streams = _fold(u[:, None, :].expand(-1, N_SCALES, -1))  # (1,B·S,12)
-    phi_v, r_sc, state, diag = _visual(cfg, state, x, x_prev, p, p_prev, u_streams, keep_streams)
+    phi_v, r_sc, learn_parts, diag = _visual(cfg, state, x, x_prev, p, p_prev, u_streams, keep_streams)
     if r_sc is not None:
         r = torch.where(keep, r_sc, torch.zeros_like(r_sc))
-    new = replace(state, p_prev=p, x_prev=x, fresh=torch.zeros_like(keep), it=state.it + 1)
     diag = {k: v.view(n_trials, N_SCALES) for k, v in diag.items()}
-    return EncoderOutput(phi_v=phi_v, reward=r, valid=keep, diagnostics=diag), new
+
+    def learn() -> EncoderState:
+        return replace(learn_parts(state), p_prev=p, x_prev=x, fresh=torch.zeros_like(keep), it=state.it + 1)
+
+    return EncoderOutput(phi_v=phi_v, reward=r, valid=keep, diagnostics=diag), learn
 
 
 def reset_streams(state: EncoderState, mask: Tensor) -> EncoderState:
@@ -366,7 +392,7 @@ def select_trial(state: Any, index: int) -> Any:
 
 
 __all__ = [
-    "EncoderConfig", "EncoderOutput", "EncoderState", "encode_step", "encoder_report",
+    "EncoderConfig", "EncoderOutput", "EncoderState", "encode", "encode_step", "encoder_report",
     "init_encoder", "load_state", "reset_streams", "select_trial", "stack_trials", "stage2_bases",
     "stage2_config", "state_dict",
 ]

@@ -16,6 +16,7 @@ are the 100-d patches and A holds the fixed stage-1 bases, this removes 40-80% o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Literal, NamedTuple
 
@@ -226,6 +227,18 @@ def stage2_step(
         (output, new state). Bases change only in the learning phase, from envs that are in ``learn_mask``
         and not fresh.
     """
+    out, learn = stage2_encode(cfg, st, r, learn_mask)
+    return out, learn()
+
+
+def stage2_encode(
+    cfg: Stage2Config, st: Stage2State, r: Tensor, learn_mask: Tensor | None = None,
+) -> tuple[Stage2Output, Callable[[], Stage2State]]:
+    """:func:`stage2_step` in two parts: the output now, and the learning as a call that returns the new state.
+
+    The output does not depend on the learning, so a caller may choose its action from it and learn while the
+    world renders (docs/speed.md, "The render off the critical path"); ``stage2_encode(...)[1]()`` is exactly
+    the state :func:`stage2_step` returns."""
     ph = phase(cfg, st)
     gcfg = gassom_config(cfg, st.gassom.bases.shape[2])
     y = prepare_input(st, r, whitened=cfg.whiten and ph == "learn", center=cfg.center)
@@ -233,17 +246,21 @@ def stage2_step(
     q = gassom.energy(proj)
     post = _filter(gcfg, st, q)
     entropy, switch, wins = _diagnostics(st, post)
-    keep = ~st.fresh if learn_mask is None else (~st.fresh) & _per_scale(learn_mask, st.fresh.shape[1])
-    if ph == "burnin":
-        st = _burnin(cfg, st, y, keep)
-    elif ph == "learn" and cfg.learn and bool(keep.any()):
-        st = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep))
-    it = st.it + 1
-    fresh = torch.zeros_like(st.fresh)
-    if cfg.belief_reset_it > 0 and int(it) % cfg.belief_reset_it == 0:
-        fresh = torch.ones_like(fresh)  # periodic restart of every chain (texture change, eye reset)
-    st = replace(st, belief=post, fresh=fresh, it=it, win_counts=st.win_counts + wins)
-    return Stage2Output(energy=q, posterior=post, entropy=entropy, switch_rate=switch), st
+
+    def learn() -> Stage2State:
+        new = st
+        keep = ~st.fresh if learn_mask is None else (~st.fresh) & _per_scale(learn_mask, st.fresh.shape[1])
+        if ph == "burnin":
+            new = _burnin(cfg, st, y, keep)
+        elif ph == "learn" and cfg.learn and bool(keep.any()):
+            new = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep))
+        it = st.it + 1
+        fresh = torch.zeros_like(st.fresh)
+        if cfg.belief_reset_it > 0 and int(it) % cfg.belief_reset_it == 0:
+            fresh = torch.ones_like(fresh)  # periodic restart of every chain (texture change, eye reset)
+        return replace(new, belief=post, fresh=fresh, it=it, win_counts=st.win_counts + wins)
+
+    return Stage2Output(energy=q, posterior=post, entropy=entropy, switch_rate=switch), learn
 
 
 def _per_scale(mask: Tensor, n_scales: int) -> Tensor:
@@ -305,6 +322,6 @@ def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened
 
 __all__ = [
     "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "phase",
-    "prepare_input", "reset_streams", "reset_window", "stage2_flops", "stage2_input", "stage2_report", "stage2_step",
+    "prepare_input", "reset_streams", "reset_window", "stage2_flops", "stage2_input", "stage2_encode", "stage2_report", "stage2_step",
     "whitening_matrix",
 ]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Literal
 
@@ -34,7 +35,7 @@ from pursuit.encoder.pathway import (
     N_SCALES,
     EncoderConfig,
     EncoderState,
-    encode_step,
+    encode,
     encoder_report,
     init_encoder,
     reset_streams,
@@ -217,12 +218,25 @@ def learner_step(
         greedy: most probable action instead of a sample.
         visual_off: replace the normalised φ_v by 0, its expected value ("proprioception only", docs/model.md §9.1).
     """
+    decision, finish = learner_decide(cfg, st, windows, proprio, reset, learn, act, greedy, visual_off)
+    return decision, finish()
+
+
+def learner_decide(
+    cfg: LearnerConfig, st: LearnerState, windows: Tensor, proprio: Tensor, reset: Tensor,
+    learn: bool = True, act: bool = True, greedy: bool = False, visual_off: bool = False,
+) -> tuple[Decision, Callable[[], LearnerState]]:
+    """:func:`learner_step` in two parts: the decision now, and the learning that the action does not depend on
+    (the predictor and stage-2 steps, ψ of the chosen action, the entropy step) as a call that returns the new
+    state. The training loop sets the world moving between the two, so that it renders while the learner
+    learns (docs/speed.md, "The render off the critical path"); ``finish()`` gives exactly the state that
+    :func:`learner_step` returns. Arguments as :func:`learner_step`."""
     dev = st.has_prev.device
     windows, proprio, reset = windows.to(dev), proprio.to(dev), reset.to(dev)  # one copy per step on a GPU
     encoder = reset_streams(st.encoder, reset) if bool(reset.any()) else st.encoder
     pcfg = cfg.proprio_norm if learn else replace(cfg.proprio_norm, learn=False)
     phi_p, u, proprio_norm = feat.proprio_features(pcfg, st.proprio_norm, proprio)
-    enc, encoder = encode_step(cfg.encoder, encoder, windows, u)
+    enc, learn_encoder = encode(cfg.encoder, encoder, windows, u)
     vcfg = cfg.visual_norm if learn else replace(cfg.visual_norm, learn=False)
     visual_norm = feat.update_norm(vcfg, st.visual_norm, enc.phi_v)
     phi_v = torch.zeros_like(enc.phi_v) if visual_off else feat.normalise(vcfg, visual_norm, enc.phi_v)
@@ -236,17 +250,8 @@ def learner_step(
     if act:  # each trial draws from its own (CPU) stream, so a trial's actions do not depend on the others
         probs = fwd.probs.cpu()
         actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
-        psi = st.psi_prev
-        if learn:
-            psi = _learning_pathways(cfg, log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)), blind)
-        if learn and cfg.controller.entropy_bonus > 0:
-            grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
-            nac = entropy_step(cfg.controller, nac, grad, enc.valid)
     else:
         actions = torch.full(fwd.probs.shape[:2], NO_OP, dtype=torch.int64)
-        psi = st.psi_prev
-    new = LearnerState(encoder, nac, visual_norm, proprio_norm, features, psi,
-                       torch.full_like(st.has_prev, act), st.policy_gens)
     controller_diag = {  # per trial (B,): how much each pathway moves the logits; how far φ_v sits from its mean
         "logit_sd_visual": fwd.logits_visual.std(-1).mean(-1),
         "logit_sd_proprio": fwd.logits_proprio.std(-1).mean(-1),
@@ -254,7 +259,18 @@ def learner_step(
     }
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
                         {**enc.diagnostics, **diag, **controller_diag})
-    return decision, new
+
+    def finish() -> LearnerState:
+        new_nac, psi = nac, st.psi_prev
+        if act and learn:
+            psi = _learning_pathways(cfg, log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)), blind)
+            if cfg.controller.entropy_bonus > 0:
+                grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
+                new_nac = entropy_step(cfg.controller, nac, grad, enc.valid)
+        return LearnerState(learn_encoder(), new_nac, visual_norm, proprio_norm, features, psi,
+                            torch.full_like(st.has_prev, act), st.policy_gens)
+
+    return decision, finish
 
 
 def _actor_visual_input(cfg: LearnerConfig, st: LearnerState, phi_v: Tensor, training: bool) -> tuple[Tensor, Tensor]:

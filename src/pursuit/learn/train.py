@@ -24,7 +24,7 @@ from pursuit.learn.loop import (
     LearnerState,
     check_finite,
     init_learner,
-    learner_step,
+    learner_decide,
     observation_tensors,
     resolve_device,
     select_learner,
@@ -210,15 +210,17 @@ def _iterate(trials: Trials, state: TrainState, pool: LocalWorlds, sinks: list[M
                 pool.wait(members)  # frames and proprioception of t
             with state.clock.timing("learner"):
                 windows, proprio, reset = observation_tensors([pool.steps[i] for i in members])
-                # encode; reward r(t) of the previous action; predictor, stage-2 and actor-critic updates; a(t)
-                decision, state.learners[g] = learner_step(cfg.learner, state.learners[g], windows, proprio, reset,
-                                                           act=it >= tcfg.controller_start_it)
-                _check_finite(trials, members, it, state.learners[g], decision)
+                # encode; reward r(t) of the previous action; actor-critic update; a(t)
+                decision, finish = learner_decide(cfg.learner, state.learners[g], windows, proprio, reset,
+                                                  act=it >= tcfg.controller_start_it)
                 for k, i in enumerate(members):
                     state.windows[i].add(**step_metrics(decision, [pool.steps[j] for j in members],
                                                         cfg.world.eye.velocity_limit_deg, trial=k))
             with state.clock.timing("world"):
                 pool.start(members, decision.actions)  # eye moves (Eq. 1), the arm babbles, the next frames render
+            with state.clock.timing("learner"):  # in world processes, this runs while they render
+                state.learners[g] = finish()  # predictor and stage-2 steps, ψ, entropy step
+                _check_finite(trials, members, it, state.learners[g], decision)
         state.iteration = done = it + 1
         logs, saves = done % tcfg.log_every_it == 0, done % tcfg.resume_every_it == 0 or done == tcfg.iterations
         if logs or saves:
