@@ -6,6 +6,7 @@ from __future__ import annotations
 import statistics
 import time
 from dataclasses import replace
+from functools import partial
 from typing import Callable
 
 import numpy as np
@@ -79,13 +80,14 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
                                                  device=dev), "device": str(dev)} for a in architectures}
     if "training" in parts:
         threads = torch.get_num_threads()
-        report["training"] = {}
-        for b in backends:  # the plain loop, then the world in its own process, rendering while the learner learns
-            for name, piped in ((b, False), (f"{b}, world process", True)):
-                report["training"][name] = _guard(
-                    lambda b_, n_, piped=piped: {"backend": b_, "architecture": "predictive",
-                                                 **bench_loop(b_, [0], n_, threads=threads, world_processes=piped)},
-                    b, max(20, n_steps // 2))
+
+        def training_row(backend: str, n: int, piped: bool) -> dict:
+            return {"backend": backend, "architecture": "predictive",
+                    **bench_loop(backend, [0], n, threads=threads, world_processes=piped)}
+
+        # the plain loop, then the world in its own process, rendering while the learner learns
+        report["training"] = {name: _guard(partial(training_row, piped=piped), b, max(20, n_steps // 2))
+                              for b in backends for name, piped in ((b, False), (f"{b}, world process", True))}
         _add_limits(report)
     if trials > 1:
         report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms, device), b, max(20, n_steps // 2))

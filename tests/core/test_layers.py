@@ -19,7 +19,7 @@ def test_no_module_imports_a_layer_above_its_own():
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
 
 
-FILE_LINES_LIMIT, MAX_FUNCTION_LINES = 400, 60  # the README's "What is in the box": one job per module, a function fits a screen
+MAX_FILE_LINES, MAX_FUNCTION_LINES = 399, 60  # the README's "What is in the box": one job per module, a function fits a screen
 
 
 def test_every_module_and_function_stays_readable_in_size():
@@ -29,7 +29,7 @@ def test_every_module_and_function_stays_readable_in_size():
     for path in sorted((ROOT / "src" / "pursuit").rglob("*.py")):
         text = path.read_text()
         name = path.relative_to(ROOT / "src")
-        if text.count("\n") >= FILE_LINES_LIMIT:  # every module under 400 lines
+        if text.count("\n") > MAX_FILE_LINES:  # every module under 400 lines
             too_long.append(f"{name}: {text.count(chr(10))} lines")
         for node in ast.walk(ast.parse(text)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):

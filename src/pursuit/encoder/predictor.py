@@ -88,13 +88,13 @@ def init_predictor(
 def _apply_2x2(m: Tensor, v: Tensor) -> Tensor:
     """M·v per node for every patch: m (B,S,N,4) row-major 2x2, v (B,S,P,N,2) -> (B,S,P,N,2).
 
-    As diag(M)·v + antidiag(M)·swap(v): three contiguous passes over the patches, about 1.8x faster on a CPU than
-    component multiply-adds on strided halves joined by a stack (which were 2-3x faster than 512 tiny batched GEMMs
-    or an einsum); equal to them to float32 round-off (tested).
+    As diag(M)·v + antidiag(M)·swap(v): contiguous passes over the patches instead of multiply-adds on strided
+    halves joined by a stack (measured in docs/speed.md, "The predictor's passes"); equal to them to float32
+    round-off (tested).
     """
     diagonal = m[..., [0, 3]][:, :, None]  # (B,S,1,N,2): alpha, delta
     anti = m[..., [1, 2]][:, :, None]  # (B,S,1,N,2): beta, gamma
-    return torch.addcmul(diagonal * v, anti, v.roll(1, -1))  # roll = swap on a size-2 axis, 2x faster than flip
+    return torch.addcmul(diagonal * v, anti, v.roll(1, -1))  # roll is the swap of a size-2 axis, faster than flip
 
 
 def forward(state: PredictorState, p_prev: Tensor, u: Tensor) -> PredictorForward:
@@ -181,8 +181,8 @@ def update_predictor(
     eta = _step_size(cfg, p_prev, fwd.hidden, u, w)  # (S,N,1,1)
     # the step and the env weights go onto the small output-side factors first, so that each large weight tensor is
     # updated by one outer product and one pass (addcmul when one env: no (S,N,I,H) gradient is materialised)
-    step_out = (w[..., None, None] * eta[..., 0]) * g_mat  # (B,S,N,4)
-    step_pre = (w[..., None, None] * eta[..., 0]) * g_pre  # (B,S,N,H)
+    scale = w[..., None, None] * eta[..., 0]  # (B,S,N,1): env weight x step per network
+    step_out, step_pre = scale * g_mat, scale * g_pre  # (B,S,N,4), (B,S,N,H)
     b2 = state.b2 - step_out.sum(0)
     b1 = state.b1 - step_pre.sum(0)
     if b == 1:
