@@ -93,14 +93,29 @@ def _trial_folders(folder: Path) -> list[Path]:
     return sorted(found, key=lambda d: int(d.name[4:]))
 
 
+def _branch_config(args) -> str:
+    """The source run's ``config.toml``: the base of a branch's ``--set``."""
+    if not args.branch_from:
+        raise ConfigError("--branch-at needs --branch-from RUN")
+    if args.config or args.architecture or args.seeds:
+        raise ConfigError("--branch-from starts one run from RUN's own config.toml; change it with --set, not "
+                          "--config, --architecture or --seeds")
+    source_config = Path(args.branch_from) / "config.toml"
+    if not source_config.is_file():
+        raise ConfigError(f"cannot branch from {args.branch_from}: it holds no config.toml")
+    return str(source_config)
+
+
 def _train_targets(args) -> tuple[list[Path], list | None]:
-    """The run folders and configs (None when resuming: each folder's own) that ``train`` was asked for."""
+    """The run folders and configs (None when resuming: each folder's own) that ``train`` was asked for; a branch
+    takes its source's ``config.toml`` as the base of ``--set``."""
     from dataclasses import replace
 
     from pursuit.learn.run_config import resolve_config
 
     if args.resume:
-        if args.config or args.overrides or args.architecture or args.seed is not None or args.iterations or args.seeds:
+        if (args.config or args.overrides or args.architecture or args.seed is not None or args.iterations or args.seeds
+                or args.branch_from):
             raise ConfigError("--resume continues a run with its own config.toml; do not pass settings with it")
         folder = Path(args.resume)
         run_dirs = [folder] if (folder / "config.toml").exists() else _trial_folders(folder)
@@ -111,6 +126,7 @@ def _train_targets(args) -> tuple[list[Path], list | None]:
         raise ConfigError("give --out RUN (a new run folder) or --resume RUN")
     if args.seeds and args.seed is not None:
         raise ConfigError("give --seed or --seeds, not both")
+    config_file = _branch_config(args) if args.branch_from or args.branch_at is not None else args.config
     overrides = list(args.overrides)
     if args.architecture:
         overrides.append("learner.encoder.architecture=" + args.architecture.replace("-", "_"))
@@ -118,7 +134,7 @@ def _train_targets(args) -> tuple[list[Path], list | None]:
         overrides.append(f"seed={args.seed}")
     if args.iterations is not None:
         overrides.append(f"train.iterations={args.iterations}")
-    cfg = resolve_config(args.config, overrides)
+    cfg = resolve_config(config_file, overrides)
     if not args.seeds:
         return [Path(args.out)], [cfg]
     try:
@@ -135,8 +151,9 @@ def cmd_train(args) -> int:
     run_dirs, cfgs = _train_targets(args)
     again = f"pursuit train --resume {run_dirs[0].parent if len(run_dirs) > 1 else run_dirs[0]}"
     try:
+        branch = None if not args.branch_from else [(Path(args.branch_from), args.branch_at)]
         train_trials(run_dirs, cfgs, resume=bool(args.resume), progress=not args.quiet, groups=args.groups,
-                     world_processes=args.world_processes)
+                     world_processes=args.world_processes, branch_from=branch)
     except DivergenceError as err:
         print(f"pursuit: {err}", file=sys.stderr)
         return 3

@@ -159,3 +159,28 @@ def test_td_normalise_makes_the_actor_step_independent_of_the_reward_scale():
             st, _ = nac_update(cfg, st, f_prev, psi, scale * torch.randn(1, generator=gen), f, torch.tensor([True]))
         thetas.append(st.theta)
     assert torch.allclose(thetas[0], thetas[1], atol=1e-5)
+
+
+def test_the_annealed_actor_step_is_constant_then_halves_every_half_life():
+    from pursuit.control.nac import actor_step_now
+
+    n = torch.tensor([0, 999, 1000, 1500, 2000, 3000])
+    cfg = NacConfig(actor_step=0.04, actor_step_half_life=500.0, actor_step_anneal_start=1000)
+    expected = torch.tensor([0.04, 0.04, 0.04, 0.02, 0.01, 0.0025])
+    torch.testing.assert_close(actor_step_now(cfg, n), expected)
+    torch.testing.assert_close(actor_step_now(NacConfig(actor_step=0.04), n), torch.full((6,), 0.04))
+
+
+def test_the_actor_moves_by_the_annealed_step():
+    """One update at 1.5 half-lives into the anneal moves θ by 2^-1.5 of the constant step's move."""
+    from dataclasses import replace
+
+    base = NacConfig(entropy_bonus=0.0)
+    annealed = replace(base, actor_step_half_life=100.0, actor_step_anneal_start=50)
+    gen = torch.Generator().manual_seed(3)
+    state = replace(init_nac(base, 2, gen), n_updates=torch.tensor([200, 200]))
+    n = state.theta.shape[-1]
+    args = (torch.randn(2, 528, generator=gen), torch.randn(2, 2, n, generator=gen), torch.tensor([1.0, -1.0]),
+            torch.randn(2, 528, generator=gen), torch.tensor([True, True]))
+    moves = [nac_update(cfg, state, *args)[0].theta - state.theta for cfg in (base, annealed)]
+    torch.testing.assert_close(moves[1], moves[0] * 2**-1.5)

@@ -40,6 +40,12 @@ def test_train_seeds_errors_name_the_problem(capsys, tmp_path):
     assert "--seed or --seeds" in capsys.readouterr().err
     assert main(["train", "--resume", str(tmp_path)]) == 2
     assert "neither config.toml nor seed<k>" in capsys.readouterr().err
+    assert main(["train", "--out", str(tmp_path / "r"), "--branch-at", "10"]) == 2
+    assert "--branch-at needs --branch-from" in capsys.readouterr().err
+    assert main(["train", "--out", str(tmp_path / "r"), "--branch-from", str(tmp_path), "--seeds", "0,1"]) == 2
+    assert "change it with --set" in capsys.readouterr().err
+    assert main(["train", "--out", str(tmp_path / "r"), "--branch-from", str(tmp_path)]) == 2
+    assert "holds no config.toml" in capsys.readouterr().err
 
 
 def test_train_seeds_writes_one_folder_per_trial_and_resumes_them(capsys, tmp_path):
@@ -52,6 +58,11 @@ def test_train_seeds_writes_one_folder_per_trial_and_resumes_them(capsys, tmp_pa
         assert (tmp_path / f"seed{k}" / "checkpoints" / "eval_0000020.pt").exists()
         assert f"seed = {k}" in (tmp_path / f"seed{k}" / "config.toml").read_text()
     assert main(["train", "--resume", str(tmp_path), "--quiet"]) == 0  # finished: nothing left to train
+    branch = tmp_path / "branch"
+    assert main(["train", "--out", str(branch), "--branch-from", str(tmp_path / "seed3"), "--branch-at", "10",
+                 "--set", "learner.controller.actor_step_half_life=5", "--quiet"]) == 0
+    assert sorted(p.name for p in (branch / "checkpoints").glob("eval_*")) == ["eval_0000010.pt", "eval_0000020.pt"]
+    assert "seed = 3" in (branch / "config.toml").read_text()
 
 
 def test_every_command_has_an_example_that_parses_and_the_help_is_plain_text(capsys):

@@ -138,3 +138,40 @@ def test_trials_together_must_differ_only_in_the_seed(tmp_path):
         train_trials([tmp_path / "a", tmp_path / "b"], [a, b], progress=False)
     with pytest.raises(ConfigError, match="distinct seeds"):
         train_trials([tmp_path / "c", tmp_path / "d"], [a, a], progress=False)
+
+
+# ------------------------------------------------- a branch: a new run from another run's evaluation checkpoint
+def test_a_branch_starts_from_its_source_checkpoint_and_resumes_exactly(tmp_path, train_killed_at, uninterrupted,
+                                                                       learner_diff, run_metrics):
+    """From the source's learner at 60 with a changed setting: its first checkpoint is the source's, its meta.json
+    says where it came from, its own world makes it differ from the source, and a killed branch resumes exactly."""
+    source = uninterrupted()
+    cfg = short_config("learner.controller.actor_step_half_life=20")
+    branch = [(source, 60)]
+    train_trials([tmp_path / "a"], [cfg], progress=False, branch_from=branch)
+    evals = list_eval_checkpoints(tmp_path / "a")
+    assert sorted(evals) == [60, 120]
+    assert learner_diff(evals[60], list_eval_checkpoints(source)[60]) == []
+    assert "nac.theta" in learner_diff(evals[120], list_eval_checkpoints(source)[120])
+    meta = json.loads((tmp_path / "a" / "meta.json").read_text())["branched_from"]
+    assert meta == {"run": str(source), "iteration": 60,
+                    "changed_settings": ["learner.controller.actor_step_half_life"]}
+    assert [json.loads(x)["iteration"] for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()] == [
+        80, 100, 120]
+    train_killed_at(train_trials, [tmp_path / "b"], [cfg], progress=False, branch_from=branch, at=97)
+    train(tmp_path / "b", resume=True, progress=False)
+    assert run_metrics(tmp_path / "a") == run_metrics(tmp_path / "b")
+    assert learner_diff(evals[120], list_eval_checkpoints(tmp_path / "b")[120]) == []
+
+
+def test_a_branch_names_what_is_wrong_and_leaves_no_folder(tmp_path, uninterrupted):
+    source = uninterrupted()
+    for point, cfg, message in [
+        ((source, 50), short_config(), "evaluation checkpoints are at 0, 60, 120"),
+        ((source, 120), short_config(), "must train further: train.iterations is 120"),
+        ((tmp_path / "nothing", None), short_config(), "holds no config.toml"),
+        ((source, 60), short_config("learner.encoder.architecture=\"sparse_coding\""), "architecture"),
+    ]:
+        with pytest.raises((ConfigError, CheckpointError), match=message):
+            train_trials([tmp_path / "b"], [cfg], progress=False, branch_from=[point])
+        assert not (tmp_path / "b").exists()

@@ -8,6 +8,7 @@ One transition (s, a, r, s') per call, batched over B independent trials (docs/m
     v  ← v + α_v δ f(s)                               critic, normalised LMS step α_v = α_v0 / max(E‖f‖², ‖f‖²)
     w  ← w + α_n (δ - ψᵀw) ψ                          advantage fit, α_n = α_n0 / max(E‖ψ‖², ‖ψ‖²)
     θ  ← (1 - α_p λ) θ + α_p w                        actor along the natural gradient, with L2 decay
+                                                      (α_p constant, or annealed: :func:`actor_step_now`)
 
 The two axes form one product policy: ψ = [ψ_pan; ψ_tilt] and ψᵀw sums over both (docs/model.md §11 #10);
 ``joint_axes = false`` gives each axis its own advantage fit instead. docs/tuning.md §1, §8 measured α_p = 0.1 as
@@ -33,6 +34,9 @@ class NacConfig(Validated):
     actor: ActorConfig = field(default_factory=ActorConfig)
     actor_step: float = param(0.03, low=0.0, doc="alpha_p (docs/controller.md: 0.03 for the vanilla rule; the natural "
                               "rule learnt with 0.1 in the prototype of docs/tuning.md §1)")
+    actor_step_half_life: float = param(0.0, low=0.0, doc="after actor_step_anneal_start actor updates, alpha_p halves "
+                                        "every this many more (0: constant, the paper's); the entropy step scales with it")
+    actor_step_anneal_start: int = param(0, low=0, doc="actor updates at the constant alpha_p before the half-life starts")
     critic_step: float = param(0.05, low=0.0, doc="alpha_v0, divided by max(E|f|^2, |f|^2)")
     advantage_step: float = param(0.01, low=0.0, doc="alpha_n0, divided by max(E|psi|^2, |psi|^2)")
     average_reward_step: float = param(0.01, low=0.0, high=1.0, doc="eta_J")
@@ -94,6 +98,16 @@ def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") 
     )
 
 
+def actor_step_now(cfg: NacConfig, n_updates: Tensor) -> Tensor:
+    """α_p after ``n_updates`` (B,) actor updates: constant, or halving every ``actor_step_half_life`` updates once
+    ``actor_step_anneal_start`` have been made (docs/controller.md, "An annealed actor step"). Returns (B,)."""
+    n = n_updates.to(torch.get_default_dtype())
+    step = torch.full_like(n, cfg.actor_step)
+    if cfg.actor_step_half_life > 0:
+        step = step * torch.exp2(-(n - cfg.actor_step_anneal_start).clamp_min(0) / cfg.actor_step_half_life)
+    return step
+
+
 def critic_value(state: NacState, features: Tensor) -> Tensor:
     """V(s) = vᵀf + v0. features: (B, 528) -> (B,)."""
     return (state.critic[:, :-1] * features).sum(-1) + state.critic[:, -1]
@@ -145,7 +159,8 @@ def nac_update(
         ascent = advantage
     else:  # vanilla: the stochastic policy gradient δ·ψ, with the TD error as the advantage estimate
         advantage, ascent = state.advantage, actor_delta[:, None, None] * psi_prev
-    theta = (1 - cfg.actor_step * cfg.actor_decay) * state.theta + cfg.actor_step * ascent
+    alpha_p = actor_step_now(cfg, n).to(state.theta.dtype)[:, None, None]
+    theta = (1 - alpha_p * cfg.actor_decay) * state.theta + alpha_p * ascent
     keep = allowed.to(torch.bool)
     new = NacState(
         theta=torch.where(keep[:, None, None], theta, state.theta),
@@ -172,5 +187,5 @@ def entropy_step(cfg: NacConfig, state: NacState, entropy_grad: Tensor, allowed:
     bonus = torch.full_like(state.average_reward, cfg.entropy_bonus)
     if cfg.entropy_half_life > 0:
         bonus = bonus * torch.exp2(-state.n_updates.to(bonus.dtype) / cfg.entropy_half_life)
-    scale = cfg.actor_step * bonus * allowed.to(state.theta.dtype)
+    scale = actor_step_now(cfg, state.n_updates).to(bonus.dtype) * bonus * allowed.to(state.theta.dtype)
     return replace(state, theta=state.theta + scale[:, None, None] * entropy_grad)

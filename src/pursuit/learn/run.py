@@ -79,7 +79,7 @@ def load_learner_state(d: dict) -> LearnerState:
 
 
 # --------------------------------------------------------------------------------------------- run folder
-def _write_meta(run_dir: Path, cfg: RunConfig) -> None:
+def _write_meta(run_dir: Path, cfg: RunConfig, branch: dict | None = None) -> None:
     meta = {
         "pursuit_version": __version__,
         "python": platform.python_version(),
@@ -89,11 +89,14 @@ def _write_meta(run_dir: Path, cfg: RunConfig) -> None:
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "architecture": cfg.learner.encoder.architecture,
     }
+    if branch is not None:
+        meta["branched_from"] = branch
     (run_dir / "meta.json").write_text(json.dumps(meta, indent=2))
 
 
-def prepare_run(run_dir: str | Path, cfg: RunConfig | None, resume: bool) -> RunConfig:
-    """Create (or, when resuming, check) the run folder and return the run's config."""
+def prepare_run(run_dir: str | Path, cfg: RunConfig | None, resume: bool, branch: dict | None = None) -> RunConfig:
+    """Create (or, when resuming, check) the run folder and return the run's config; ``branch`` (what
+    :func:`branch_summary` returns) is recorded in ``meta.json``."""
     run_dir = Path(run_dir)
     config_path = run_dir / "config.toml"
     if resume:
@@ -104,7 +107,7 @@ def prepare_run(run_dir: str | Path, cfg: RunConfig | None, resume: bool) -> Run
         raise ConfigError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out folder")
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     save_toml(cfg, config_path)
-    _write_meta(run_dir, cfg)
+    _write_meta(run_dir, cfg, branch)
     return cfg
 
 
@@ -155,6 +158,44 @@ def load_resume(run_dir: Path, cfg: RunConfig) -> dict:
                     int(data["iteration"]), cfg.train.resume_every_it)
     check_same_run(path, data, cfg)
     return data
+
+
+def load_branch_point(source: str | Path, iteration: int | None, cfg: RunConfig) -> dict:
+    """The evaluation checkpoint of run ``source`` at ``iteration`` (None: its last) that a branch starts from.
+
+    Raises:
+        ConfigError: ``source`` is not a run folder, has no checkpoint at ``iteration`` (the error lists those it
+            has), or the branch would not train past it.
+        CheckpointError: the checkpoint is unreadable or of another architecture than ``cfg``'s.
+    """
+    source = Path(source)
+    if not (source / "config.toml").is_file():
+        raise ConfigError(f"cannot branch from {source}: it holds no config.toml (not a pursuit run folder?)")
+    available = list_eval_checkpoints(source)
+    if not available:
+        raise ConfigError(f"cannot branch from {source}: it holds no evaluation checkpoints")
+    if iteration is None:
+        iteration = max(available)
+    if iteration not in available:
+        raise ConfigError(f"cannot branch from {source} at iteration {iteration}: its evaluation checkpoints are at "
+                          + ", ".join(map(str, available)))
+    if iteration >= cfg.train.iterations:
+        raise ConfigError(f"a branch from iteration {iteration} must train further: train.iterations is "
+                          f"{cfg.train.iterations}")
+    return load_checkpoint(available[iteration], kind="evaluation", architecture=cfg.learner.encoder.architecture)
+
+
+def branch_summary(source: str | Path, data: dict, cfg: RunConfig) -> dict:
+    """What ``meta.json`` records of a branch: the source run, the iteration and the settings that differ."""
+    written = to_dict(from_dict(RunConfig, data.get("config", {})))
+    return {"run": str(source), "iteration": int(data["iteration"]),
+            "changed_settings": differing_keys(written, to_dict(cfg))}
+
+
+def branch_world_seed(seed: int, iteration: int) -> int:
+    """The world seed of a branch from ``iteration``: fresh streams, so that the branch does not replay the
+    trajectories its source saw from iteration 0."""
+    return int(np.random.SeedSequence([seed, iteration]).generate_state(1)[0]) % 2**31
 
 
 def save_eval(run_dir: Path, cfg: RunConfig, learner: LearnerState, iteration: int) -> None:

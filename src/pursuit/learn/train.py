@@ -37,7 +37,10 @@ from pursuit.learn.loop import (
 from pursuit.learn.metrics import MetricsSink, MetricWindow
 from pursuit.learn.run import (
     RESUME_FILE,
+    branch_summary,
+    branch_world_seed,
     has_resume,
+    load_branch_point,
     load_learner_state,
     load_resume,
     prepare_run,
@@ -153,7 +156,8 @@ def train(run_dir: str | Path, cfg: RunConfig | None = None, resume: bool = Fals
 
 def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None, resume: bool = False,
                  progress: bool = True, callback: Callback | None = None, groups: int = 1,
-                 world_processes: bool = False) -> list[Path]:
+                 world_processes: bool = False, branch_from: list[tuple[Path, int | None]] | None = None
+                 ) -> list[Path]:
     """Train B independent trials at once, one run folder each; the learners are batched in one process.
 
     Each folder ends up exactly as if its trial had been trained alone by :func:`train` (same seed, same
@@ -165,10 +169,16 @@ def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None
         groups: the trials are split into this many learner batches that take turns; with ``world_processes``
             one group's worlds render while the next group's learner computes.
         world_processes: run each world in its own worker process instead of in this one.
+        branch_from: per new folder, (source run, iteration or None for its last evaluation checkpoint): the trial
+            starts from that checkpoint's learner at that iteration, with ``cfgs``' settings (e.g. a changed step
+            size) and a world restarted there with fresh streams (:func:`branch_world_seed`); the branch point
+            must be the same for all trials. Settings that change the learner's shapes cannot be branched.
     """
     run_dirs = [Path(d) for d in run_dirs]
     if cfgs is not None and len(cfgs) != len(run_dirs):
         raise ConfigError(f"train_trials: {len(run_dirs)} run folders but {len(cfgs)} configs")
+    if branch_from is not None and (resume or cfgs is None or len(branch_from) != len(run_dirs)):
+        raise ConfigError("train_trials: a branch needs one (source, iteration) and one config per new run folder")
     if not 1 <= groups <= len(run_dirs):
         raise ConfigError(f"train_trials: groups = {groups} must be between 1 and the number of trials ({len(run_dirs)})")
     fresh = [d for d in run_dirs if not d.exists()]
@@ -177,14 +187,19 @@ def train_trials(run_dirs: list[str | Path], cfgs: list[RunConfig] | None = None
             for tmp in remove_orphan_temporaries(d):
                 log.info("removed %s, left by a writer that was killed mid-checkpoint", tmp)
         with removed_on_failure(fresh):  # a run that cannot start leaves no half-made folder
-            cfgs = [prepare_run(d, None if cfgs is None else cfgs[i], resume) for i, d in enumerate(run_dirs)]
+            points = None if branch_from is None else [load_branch_point(src, it, c)
+                                                       for (src, it), c in zip(branch_from, cfgs, strict=True)]
+            cfgs = [prepare_run(d, None if cfgs is None else cfgs[i], resume,
+                                None if points is None else branch_summary(branch_from[i][0], points[i], cfgs[i]))
+                    for i, d in enumerate(run_dirs)]
             check_batchable(cfgs)
             device = resolve_device(cfgs[0].train.device)
             worlds = _make_worlds(cfgs, world_processes)
         try:
             torch.set_num_threads(cfgs[0].train.threads)
             trials = Trials(run_dirs, cfgs, [list(range(len(run_dirs)))[g::groups] for g in range(groups)])
-            start, singles = _start_states(run_dirs, cfgs, worlds, resume)
+            start, singles = (_start_states(run_dirs, cfgs, worlds, resume) if points is None
+                              else _branch_states(cfgs, worlds, points))
             state = TrainState(start, [to_device(stack_learners([singles[i] for i in m]), device) for m in trials.groups],
                                [MetricWindow() for _ in run_dirs])
             pool = (ProcessWorlds if world_processes else LocalWorlds)(worlds)
@@ -292,6 +307,19 @@ def _start_states(run_dirs: list[Path], cfgs: list[RunConfig], worlds: list, res
                           + ", ".join(f"{d}: {it}" for d, it in zip(run_dirs, starts, strict=True)))
     log.info("resuming %s at iteration %d", ", ".join(map(str, run_dirs)), starts[0])
     return starts[0], states
+
+
+def _branch_states(cfgs: list[RunConfig], worlds: list, points: list[dict]) -> tuple[int, list[LearnerState]]:
+    """The branch point's iteration and learners; each world restarts its curriculum there (a reset, so the
+    first transition is not learnt from)."""
+    starts = {int(p["iteration"]) for p in points}
+    if len(starts) != 1:
+        raise ConfigError(f"trials branched together must start at one iteration, got {sorted(starts)}")
+    start = starts.pop()
+    for cfg, world in zip(cfgs, worlds, strict=True):
+        world.start(branch_world_seed(cfg.seed, start), start)
+    log.info("branching at iteration %d", start)
+    return start, [load_learner_state(p["learner"]) for p in points]
 
 
 def _check_finite(trials: Trials, members: list[int], it: int, learner: LearnerState, decision) -> None:

@@ -132,6 +132,9 @@ class WorldProcess:
     def load_state(self, st: dict) -> None:
         self._call("load_state", st)
 
+    def start(self, seed: int, iteration: int = 0) -> None:
+        self._call("start", seed, iteration)
+
     def close(self) -> None:
         if not self._proc.is_alive():
             return
