@@ -125,7 +125,7 @@ def _add_training_commands(sub) -> None:
     p.add_argument("--out", help="new run folder")
     p.add_argument("--resume", metavar="RUN", help="continue this run exactly from its last checkpoint")
     p.add_argument("--branch-from", metavar="RUN", help="start a new run (--out) from RUN's evaluation checkpoint "
-                   "with RUN's settings changed by --set, e.g. a late change of step size (docs/training.md)")
+                   "with RUN's settings changed by --set, e.g. a late change of step size (docs/runs.md)")
     p.add_argument("--branch-at", type=int, metavar="IT", help="with --branch-from: the checkpoint's iteration "
                    "(default: RUN's last)")
     _add_config_args(p)

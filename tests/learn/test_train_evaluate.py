@@ -171,6 +171,7 @@ def test_a_branch_names_what_is_wrong_and_leaves_no_folder(tmp_path, uninterrupt
         ((source, 120), short_config(), "must train further: train.iterations is 120"),
         ((tmp_path / "nothing", None), short_config(), "holds no config.toml"),
         ((source, 60), short_config("learner.encoder.architecture=\"sparse_coding\""), "architecture"),
+        ((source, 60), short_config("learner.controller.actor.n_hidden_visual=20"), "change the learner's shapes"),
     ]:
         with pytest.raises((ConfigError, CheckpointError), match=message):
             train_trials([tmp_path / "b"], [cfg], progress=False, branch_from=[point])

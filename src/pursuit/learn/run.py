@@ -22,9 +22,7 @@ from pursuit.control.nac import NacState
 from pursuit.encoder import features as feat
 from pursuit.encoder import pathway
 from pursuit.learn.checkpoint import CheckpointError, UnreadableCheckpoint, load_checkpoint, save_checkpoint
-from pursuit.learn.loop import (
-    LearnerState,
-)
+from pursuit.learn.loop import LearnerState, init_learner
 from pursuit.learn.run_config import RunConfig
 from pursuit.world.scene import World
 
@@ -182,7 +180,25 @@ def load_branch_point(source: str | Path, iteration: int | None, cfg: RunConfig)
     if iteration >= cfg.train.iterations:
         raise ConfigError(f"a branch from iteration {iteration} must train further: train.iterations is "
                           f"{cfg.train.iterations}")
-    return load_checkpoint(available[iteration], kind="evaluation", architecture=cfg.learner.encoder.architecture)
+    data = load_checkpoint(available[iteration], kind="evaluation", architecture=cfg.learner.encoder.architecture)
+    wanted, held = (_tensor_shapes(d) for d in (learner_state_dict(init_learner(cfg.learner, cfg.seed)), data["learner"]))
+    differ = sorted(k for k in wanted.keys() | held.keys() if wanted.get(k) != held.get(k))
+    if differ:
+        raise ConfigError(f"cannot branch from {source} with these settings: they change the learner's shapes "
+                          f"({', '.join(differ[:3])}{' ...' if len(differ) > 3 else ''}); a branch may change step "
+                          "sizes and schedules, not sizes")
+    return data
+
+
+def _tensor_shapes(d: dict, prefix: str = "") -> dict[str, tuple[int, ...]]:
+    """The shape of every tensor in a nested state dict, by dotted name."""
+    shapes: dict[str, tuple[int, ...]] = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            shapes.update(_tensor_shapes(value, f"{prefix}{key}."))
+        elif isinstance(value, torch.Tensor):
+            shapes[prefix + key] = tuple(value.shape)
+    return shapes
 
 
 def branch_summary(source: str | Path, data: dict, cfg: RunConfig) -> dict:
