@@ -144,9 +144,10 @@ def test_trials_together_must_differ_only_in_the_seed(tmp_path):
 def test_a_branch_starts_from_its_source_checkpoint_and_resumes_exactly(tmp_path, train_killed_at, uninterrupted,
                                                                        learner_diff, run_metrics):
     """From the source's learner at 60 with a changed setting: its first checkpoint is the source's, its meta.json
-    says where it came from, its own world makes it differ from the source, and a killed branch resumes exactly."""
-    source = uninterrupted()
-    cfg = short_config("learner.controller.actor_step_half_life=20")
+    says where it came from, its own world makes it differ from the source, and a killed branch resumes exactly.
+    The source has computed its whiteners, whose sizes a fresh learner does not have yet."""
+    source = uninterrupted("learner.visual_norm.whiten_every=25")
+    cfg = short_config("learner.visual_norm.whiten_every=25", "learner.controller.actor_step_half_life=20")
     branch = [(source, 60)]
     train_trials([tmp_path / "a"], [cfg], progress=False, branch_from=branch)
     evals = list_eval_checkpoints(tmp_path / "a")

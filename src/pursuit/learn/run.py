@@ -181,7 +181,9 @@ def load_branch_point(source: str | Path, iteration: int | None, cfg: RunConfig)
         raise ConfigError(f"a branch from iteration {iteration} must train further: train.iterations is "
                           f"{cfg.train.iterations}")
     data = load_checkpoint(available[iteration], kind="evaluation", architecture=cfg.learner.encoder.architecture)
-    wanted, held = (_tensor_shapes(d) for d in (learner_state_dict(init_learner(cfg.learner, cfg.seed)), data["learner"]))
+    # the fresh learners of both configs: some tensors (the whiteners) take their size only as the run trains
+    written = from_dict(RunConfig, data.get("config", {}))
+    wanted, held = (_tensor_shapes(learner_state_dict(init_learner(c.learner, c.seed))) for c in (cfg, written))
     differ = sorted(k for k in wanted.keys() | held.keys() if wanted.get(k) != held.get(k))
     if differ:
         raise ConfigError(f"cannot branch from {source} with these settings: they change the learner's shapes "
