@@ -184,3 +184,27 @@ def test_the_actor_moves_by_the_annealed_step():
             torch.randn(2, 528, generator=gen), torch.tensor([True, True]))
     moves = [nac_update(cfg, state, *args)[0].theta - state.theta for cfg in (base, annealed)]
     torch.testing.assert_close(moves[1], moves[0] * 2**-1.5)
+
+
+def test_the_average_of_theta_follows_theta_without_changing_it():
+    """With actor_average_half_life = h the average moves 1 - 2^(-1/h) of the way to the new θ at each update, θ
+    itself is exactly as without it, and evaluated_theta gives the average; off, the average stays put."""
+    from dataclasses import replace
+
+    from pursuit.control.nac import evaluated_theta
+
+    base = NacConfig()
+    averaged = replace(base, actor_average_half_life=4.0)
+    gen = torch.Generator().manual_seed(5)
+    state = init_nac(base, 2, gen)
+    state = replace(state, theta_average=state.theta + 1.0)
+    n = state.theta.shape[-1]
+    args = (torch.randn(2, 528, generator=gen), torch.randn(2, 2, n, generator=gen), torch.tensor([1.0, -1.0]),
+            torch.randn(2, 528, generator=gen), torch.tensor([True, False]))
+    plain, avg = (nac_update(cfg, state, *args)[0] for cfg in (base, averaged))
+    assert torch.equal(plain.theta, avg.theta)
+    assert torch.equal(plain.theta_average, state.theta_average)
+    expected = state.theta_average[0] + (1 - 2 ** -0.25) * (avg.theta[0] - state.theta_average[0])
+    torch.testing.assert_close(avg.theta_average[0], expected)
+    assert torch.equal(avg.theta_average[1], state.theta_average[1])  # not allowed: no update
+    assert evaluated_theta(averaged, avg) is avg.theta_average and evaluated_theta(base, avg) is avg.theta

@@ -37,6 +37,9 @@ class NacConfig(Validated):
     actor_step_half_life: float = param(0.0, low=0.0, doc="after actor_step_anneal_start actor updates, alpha_p halves "
                                         "every this many more (0: constant, the paper's); the entropy step scales with it")
     actor_step_anneal_start: int = param(0, low=0, doc="actor updates at the constant alpha_p before the half-life starts")
+    actor_average_half_life: float = param(0.0, low=0.0, doc="keep an exponential moving average of theta over the "
+                                           "actor updates with this half-life, and evaluate it instead of theta (0: "
+                                           "none, the paper's); the robot acts on theta while it trains")
     critic_step: float = param(0.05, low=0.0, doc="alpha_v0, divided by max(E|f|^2, |f|^2)")
     advantage_step: float = param(0.01, low=0.0, doc="alpha_n0, divided by max(E|psi|^2, |psi|^2)")
     average_reward_step: float = param(0.01, low=0.0, high=1.0, doc="eta_J")
@@ -79,6 +82,7 @@ class NacState:
     psi_sq_ema: Tensor  # (B,) E‖ψ‖²
     n_updates: Tensor  # (B,) int64
     td_sq_ema: Tensor  # (B,) E[δ²] for ``td_normalise``
+    theta_average: Tensor  # (B, 2, n_params) the moving average of θ (``actor_average_half_life``); θ when off
 
 
 def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") -> NacState:
@@ -95,6 +99,7 @@ def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") 
         psi_sq_ema=zeros.clone(),
         n_updates=torch.zeros(n_trials, dtype=torch.int64, device=device),
         td_sq_ema=zeros.clone(),
+        theta_average=theta.clone(),
     )
 
 
@@ -162,6 +167,9 @@ def nac_update(
     alpha_p = actor_step_now(cfg, n).to(state.theta.dtype)[:, None, None]
     theta = (1 - alpha_p * cfg.actor_decay) * state.theta + alpha_p * ascent
     keep = allowed.to(torch.bool)
+    theta_average = state.theta_average
+    if cfg.actor_average_half_life > 0:
+        theta_average = torch.lerp(theta_average, theta, 1.0 - 2.0 ** (-1.0 / cfg.actor_average_half_life))
     new = NacState(
         theta=torch.where(keep[:, None, None], theta, state.theta),
         advantage=torch.where(keep[:, None, None], advantage, state.advantage),
@@ -171,10 +179,17 @@ def nac_update(
         psi_sq_ema=torch.where(keep, psi_ema, state.psi_sq_ema),
         n_updates=n + keep.to(n.dtype),
         td_sq_ema=torch.where(keep, td_sq, state.td_sq_ema),
+        theta_average=torch.where(keep[:, None, None], theta_average, state.theta_average),
     )
     residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),
                  "advantage_norm": advantage.norm(dim=(-2, -1)), "advantage_residual_sq": residual.square()}
+
+
+def evaluated_theta(cfg: NacConfig, state: NacState) -> Tensor:
+    """The actor that ``pursuit evaluate`` tests: the moving average of θ with ``actor_average_half_life`` > 0
+    (docs/controller.md, "Averaging the actor"), else θ. (B, 2, n_params)."""
+    return state.theta_average if cfg.actor_average_half_life > 0 else state.theta
 
 
 def entropy_step(cfg: NacConfig, state: NacState, entropy_grad: Tensor, allowed: Tensor) -> NacState:

@@ -10,10 +10,10 @@ from typing import Any
 
 import torch
 
-from pursuit.learn.migrate import migrate_v1
+from pursuit.learn.migrate import migrate_v1, migrate_v2
 
 FORMAT = "pursuit-checkpoint"
-FORMAT_VERSION = 2  # version 1 files are migrated on reading (learn/migrate.py)
+FORMAT_VERSION = 3  # version 1 and 2 files are migrated on reading (learn/migrate.py)
 
 
 class CheckpointError(RuntimeError):
@@ -66,9 +66,11 @@ def load_checkpoint(path: str | Path, kind: str, architecture: str | None = None
         raise CheckpointError(f"{path} is not a pursuit checkpoint")
     if data.get("version") == 1:
         data = migrate_v1(data)
+    if data.get("version") == 2:
+        data = migrate_v2(data)
     if data.get("version") != FORMAT_VERSION:
         raise CheckpointError(f"{path} has checkpoint format version {data.get('version')}; "
-                              f"this pursuit reads versions 1 and {FORMAT_VERSION}")
+                              f"this pursuit reads versions 1 to {FORMAT_VERSION}")
     if data.get("kind") != kind:
         raise CheckpointError(f"{path} is a {data.get('kind')!r} checkpoint, expected {kind!r}")
     if architecture is not None and data.get("architecture") != architecture:

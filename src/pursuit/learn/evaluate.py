@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from pursuit.config import Validated, param
+from pursuit.control.nac import evaluated_theta
 from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.learn.loop import LearnerConfig, LearnerState, learner_step, observation_tensors
 from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, record, with_actor
@@ -120,6 +121,7 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     and the supervised actors (V+P, and proprioception alone; both modes) on the same trajectories
     (:mod:`pursuit.learn.references`)."""
     frozen = frozen_learner_config(cfg)
+    learner = replace(learner, nac=replace(learner.nac, theta=evaluated_theta(cfg.controller, learner.nac)))
     cases = test_cases(ecfg, world)
     out: dict = {}
     if references:
