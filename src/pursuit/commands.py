@@ -196,7 +196,8 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
     from pursuit.world.scene import World
 
     torch.set_num_threads(cfg.train.threads)  # as training does: parallel evaluations must not oversubscribe
-    ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed)
+    ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed,
+                      sampling_draw=args.sampling_draw)
     modes = tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
         raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
@@ -222,7 +223,8 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
     finally:
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
-                                           "test_seed": ecfg.test_seed, "world_overrides": args.world_overrides},
+                                           "test_seed": ecfg.test_seed, "sampling_draw": ecfg.sampling_draw,
+                                           "world_overrides": args.world_overrides},
            "checkpoints": results}
     out_file.write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=2) if args.json else _format_eval(out))

@@ -136,6 +136,15 @@ def test_evaluate_command(tmp_path, capsys):
     assert set(ck) == {"0", "40"}
     for key in ("vision_proprio/sampled", "vision/greedy", "proprio/sampled", "still_eye"):
         assert len(ck["40"][key]["per_trajectory"]) == 2 and np.isfinite(ck["40"][key]["mean"])
+    # another draw of the sampled actions: the same trajectories, so greedy is unchanged and sampled is not
+    assert main(["evaluate", str(run), "--trajectories", "2", "--length", "12", "--no-untrained", "--conditions",
+                 "vision_proprio", "--sampling-draw", "1", "--out-file", str(tmp_path / "draw1.json")]) == 0
+    draw = json.loads((tmp_path / "draw1.json").read_text())
+    assert draw["protocol"]["sampling_draw"] == 1 and out["protocol"]["sampling_draw"] == 0
+    again = draw["checkpoints"]["40"]
+    assert again["vision_proprio/greedy"] == ck["40"]["vision_proprio/greedy"]
+    assert again["still_eye"] == ck["40"]["still_eye"]
+    assert again["vision_proprio/sampled"]["per_trajectory"] != ck["40"]["vision_proprio/sampled"]["per_trajectory"]
 
 
 def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):

@@ -40,6 +40,8 @@ class EvalConfig(Validated):
     n_trajectories: int = param(10, low=1, doc="test trajectories")
     length_it: int = param(1000, low=2, doc="iterations per trajectory")
     test_seed: int = param(2018, low=0, doc="seed of the test trajectories, textures and action sampling")
+    sampling_draw: int = param(0, low=0, doc="another draw of the sampled actions on the same trajectories (0: the "
+                               "protocol's own): repeated draws measure how much of a sampled RMSE is chance")
 
 
 @dataclass(frozen=True)
@@ -157,11 +159,18 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
     return out
 
 
+def _policy_seed(ecfg: EvalConfig, trajectory: int) -> int:
+    """test_seed + i for the protocol's draw; an independent seed of (test_seed, i, draw) for the others."""
+    if ecfg.sampling_draw == 0:
+        return ecfg.test_seed + trajectory
+    return int(np.random.SeedSequence([ecfg.test_seed, trajectory, ecfg.sampling_draw]).generate_state(1)[0] % 2**31)
+
+
 def _tracked(world: World, frozen: LearnerConfig, learner: LearnerState, cases: list, condition: str, mode: str,
              ecfg: EvalConfig, progress, name: str) -> dict:
     """RMSE summary of ``learner`` on every case in one condition and mode (trajectory i samples with the policy
-    seed test_seed + i), reported to ``progress`` as ``name``."""
-    rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", ecfg.test_seed + i)["rmse"]
+    seed of :func:`_policy_seed`), reported to ``progress`` as ``name``."""
+    rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", _policy_seed(ecfg, i))["rmse"]
              for i, c in enumerate(cases)]
     summary = _summary(rmses)
     if progress:
