@@ -105,7 +105,8 @@ def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") 
 
 def actor_step_now(cfg: NacConfig, n_updates: Tensor) -> Tensor:
     """α_p after ``n_updates`` (B,) actor updates: constant, or halving every ``actor_step_half_life`` updates once
-    ``actor_step_anneal_start`` have been made (docs/controller.md, "An annealed actor step"). Returns (B,)."""
+    ``actor_step_anneal_start`` have been made (docs/controller.md, "An annealed actor step, an averaged actor").
+    Returns (B,)."""
     n = n_updates.to(torch.get_default_dtype())
     step = torch.full_like(n, cfg.actor_step)
     if cfg.actor_step_half_life > 0:
@@ -188,7 +189,7 @@ def nac_update(
 
 def evaluated_theta(cfg: NacConfig, state: NacState) -> Tensor:
     """The actor that ``pursuit evaluate`` tests: the moving average of θ with ``actor_average_half_life`` > 0
-    (docs/controller.md, "Averaging the actor"), else θ. (B, 2, n_params)."""
+    (docs/controller.md, "An annealed actor step, an averaged actor"), else θ. (B, 2, n_params)."""
     return state.theta_average if cfg.actor_average_half_life > 0 else state.theta
 
 
