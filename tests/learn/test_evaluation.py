@@ -172,3 +172,22 @@ def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):
     assert [w.render.hand_texture for w in worlds] == ["none", "dead_leaves"]
     assert main(args + ["--world-set", "seed=3"]) == 2
     assert "keys start with 'world.'" in capsys.readouterr().err
+
+
+def test_evaluations_test_the_average_of_theta_when_it_is_kept(tmp_path):
+    """evaluate_learner and the study's analyses (load_run_checkpoint) test θ̄ with actor_average_half_life > 0."""
+    from dataclasses import replace
+
+    from pursuit.experiments.analyses import load_run_checkpoint
+    from pursuit.learn.evaluate import evaluated_learner
+    from pursuit.learn.loop import init_learner
+
+    averaged = short_config("learner.controller.actor_average_half_life=10")
+    st = init_learner(averaged.learner, 0)
+    st = replace(st, nac=replace(st.nac, theta_average=st.nac.theta + 1.0))
+    assert torch.equal(evaluated_learner(averaged.learner, st).nac.theta, st.nac.theta_average)
+    assert evaluated_learner(short_config().learner, st).nac.theta is st.nac.theta
+    train(tmp_path / "run", replace(averaged, train=replace(averaged.train, iterations=30)), progress=False)
+    _, loaded, _ = load_run_checkpoint(tmp_path / "run")
+    assert torch.equal(loaded.nac.theta, loaded.nac.theta_average)
+    assert not torch.equal(loaded.nac.theta, st.nac.theta)

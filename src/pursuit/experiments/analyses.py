@@ -20,6 +20,7 @@ from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.learn.evaluate import (
     CONDITIONS,
     TestCase,
+    evaluated_learner,
     frozen_learner_config,
     reference_rmses,
     run_case,
@@ -40,13 +41,15 @@ def analysis_dir(run_dir: Path) -> Path:
 
 
 def load_run_checkpoint(run_dir: Path, iteration: int | None = None):
-    """(RunConfig, LearnerState, iteration) of an evaluation checkpoint (default: the last)."""
+    """(RunConfig, LearnerState, iteration) of an evaluation checkpoint (default: the last), with the actor that
+    evaluations test (:func:`pursuit.learn.evaluate.evaluated_learner`)."""
     checkpoints = list_eval_checkpoints(run_dir)
     if not checkpoints:
         raise FileNotFoundError(f"{run_dir} holds no evaluation checkpoints (checkpoints/eval_*.pt)")
     it = max(checkpoints) if iteration is None else iteration
     data = load_checkpoint(checkpoints[it], kind="evaluation")
-    return from_dict(RunConfig, data["config"]), load_learner_state(data["learner"]), it
+    cfg = from_dict(RunConfig, data["config"])
+    return cfg, evaluated_learner(cfg.learner, load_learner_state(data["learner"])), it
 
 
 def _write_json(path: Path, payload: dict) -> None:

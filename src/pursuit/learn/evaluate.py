@@ -116,6 +116,12 @@ def still_eye_rmse(world: World, case: TestCase) -> float:
     return float(np.sqrt(np.mean(np.diff(target, axis=0) ** 2)))
 
 
+def evaluated_learner(cfg: LearnerConfig, learner: LearnerState) -> LearnerState:
+    """The learner that evaluations test: its actor is :func:`pursuit.control.nac.evaluated_theta` (the moving
+    average of θ when ``controller.actor_average_half_life`` > 0, else θ)."""
+    return replace(learner, nac=replace(learner.nac, theta=evaluated_theta(cfg.controller, learner.nac)))
+
+
 def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ecfg: EvalConfig,
                      modes: tuple[str, ...] = ("sampled", "greedy"), progress=None, references: bool = False,
                      conditions: tuple[str, ...] = CONDITIONS) -> dict:
@@ -123,7 +129,7 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     and the supervised actors (V+P, and proprioception alone; both modes) on the same trajectories
     (:mod:`pursuit.learn.references`)."""
     frozen = frozen_learner_config(cfg)
-    learner = replace(learner, nac=replace(learner.nac, theta=evaluated_theta(cfg.controller, learner.nac)))
+    learner = evaluated_learner(cfg, learner)
     cases = test_cases(ecfg, world)
     out: dict = {}
     if references:
