@@ -26,6 +26,12 @@ def seed_sequence(root_seed: int, name: str) -> np.random.SeedSequence:
     return np.random.SeedSequence(entropy=root_seed, spawn_key=tuple(stream_key(name)))
 
 
+def derived_seed(*parts: int) -> int:
+    """A root seed in [0, 2**31) derived from several integers (e.g. a run's seed and the iteration it branches at),
+    for a component that takes one root seed and should not share its streams with the seed it came from."""
+    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0]) % 2**31
+
+
 def numpy_stream(root_seed: int, name: str) -> np.random.Generator:
     """A NumPy generator for stream ``name``."""
     return np.random.Generator(np.random.PCG64(seed_sequence(root_seed, name)))

@@ -20,3 +20,11 @@ def test_torch_stream_reproducible():
     x = torch.rand(4, generator=torch_stream(1, "policy.sample"))
     y = torch.rand(4, generator=torch_stream(1, "policy.sample"))
     assert torch.equal(x, y)
+
+
+def test_a_derived_seed_is_a_valid_root_seed_fixed_by_its_parts():
+    from pursuit.rng import derived_seed
+
+    seeds = {derived_seed(seed, it) for seed in range(3) for it in (0, 80_000, 100_000)}
+    assert len(seeds) == 9 and all(0 <= s < 2**31 for s in seeds)
+    assert derived_seed(1, 80_000) == derived_seed(1, 80_000) != derived_seed(80_000, 1)

@@ -25,7 +25,7 @@ from pursuit.control.nac import evaluated_theta
 from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.learn.loop import LearnerConfig, LearnerState, learner_step, observation_tensors
 from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, record, with_actor
-from pursuit.rng import numpy_stream, torch_stream
+from pursuit.rng import derived_seed, numpy_stream, torch_stream
 from pursuit.world.scene import World
 from pursuit.world.trajectory import babble_trajectory
 
@@ -169,7 +169,7 @@ def _policy_seed(ecfg: EvalConfig, trajectory: int) -> int:
     """test_seed + i for the protocol's draw; an independent seed of (test_seed, i, draw) for the others."""
     if ecfg.sampling_draw == 0:
         return ecfg.test_seed + trajectory
-    return int(np.random.SeedSequence([ecfg.test_seed, trajectory, ecfg.sampling_draw]).generate_state(1)[0] % 2**31)
+    return derived_seed(ecfg.test_seed, trajectory, ecfg.sampling_draw)
 
 
 def _tracked(world: World, frozen: LearnerConfig, learner: LearnerState, cases: list, condition: str, mode: str,

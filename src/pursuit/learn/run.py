@@ -24,6 +24,7 @@ from pursuit.encoder import pathway
 from pursuit.learn.checkpoint import CheckpointError, UnreadableCheckpoint, load_checkpoint, save_checkpoint
 from pursuit.learn.loop import LearnerState, init_learner
 from pursuit.learn.run_config import RunConfig
+from pursuit.rng import derived_seed
 from pursuit.world.scene import World
 
 log = logging.getLogger(__name__)
@@ -213,7 +214,7 @@ def branch_summary(source: str | Path, data: dict, cfg: RunConfig) -> dict:
 def branch_world_seed(seed: int, iteration: int) -> int:
     """The world seed of a branch from ``iteration``: fresh streams, so that the branch does not replay the
     trajectories its source saw from iteration 0."""
-    return int(np.random.SeedSequence([seed, iteration]).generate_state(1)[0]) % 2**31
+    return derived_seed(seed, iteration)
 
 
 def save_eval(run_dir: Path, cfg: RunConfig, learner: LearnerState, iteration: int) -> None:
