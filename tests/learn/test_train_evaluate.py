@@ -9,7 +9,7 @@ import torch
 
 from pursuit.config import ConfigError, apply_overrides
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pursuit.learn.run import RESUME_FILE, list_eval_checkpoints
+from pursuit.learn.run import RESUME_FILE, branch_world_seed, list_eval_checkpoints
 from pursuit.learn.run_config import RunConfig
 from pursuit.learn.train import train, train_trials
 
@@ -144,7 +144,7 @@ def test_trials_together_must_differ_only_in_the_seed(tmp_path):
 def test_a_branch_starts_from_its_source_checkpoint_and_resumes_exactly(tmp_path, train_killed_at, uninterrupted,
                                                                        learner_diff, run_metrics):
     """From the source's learner at 60 with a changed setting: its first checkpoint is the source's, its meta.json
-    says where it came from, its own world makes it differ from the source, and a killed branch resumes exactly.
+    says where it came from, its world runs on fresh streams, and a killed branch resumes exactly.
     The source has computed its whiteners, whose sizes a fresh learner does not have yet."""
     source = uninterrupted("learner.visual_norm.whiten_every=25")
     cfg = short_config("learner.visual_norm.whiten_every=25", "learner.controller.actor_step_half_life=20")
@@ -154,6 +154,8 @@ def test_a_branch_starts_from_its_source_checkpoint_and_resumes_exactly(tmp_path
     assert sorted(evals) == [60, 120]
     assert learner_diff(evals[60], list_eval_checkpoints(source)[60]) == []
     assert "nac.theta" in learner_diff(evals[120], list_eval_checkpoints(source)[120])
+    world = json.loads(load_checkpoint(tmp_path / "a" / RESUME_FILE, kind="resume")["world"])
+    assert world["seed"] == branch_world_seed(0, 60) != 0  # fresh streams, not a replay of the source's
     meta = json.loads((tmp_path / "a" / "meta.json").read_text())["branched_from"]
     assert meta == {"run": str(source), "iteration": 60,
                     "changed_settings": ["learner.controller.actor_step_half_life"]}
