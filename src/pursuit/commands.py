@@ -246,7 +246,9 @@ def _format_eval(out: dict) -> str:
         lines.append(f"iteration {it}:")
         for key, row in res.items():
             if isinstance(row, dict) and "mean" in row:
-                lines.append(f"  {key:<24} {row['mean']:.3f} ± {row['sem']:.3f}")
+                gain = "".join(f"  gain {axis} {row[f'gain_{axis}']:.2f}" for axis in ("pan", "tilt")
+                               if f"gain_{axis}" in row)
+                lines.append(f"  {key:<24} {row['mean']:.3f} ± {row['sem']:.3f}{gain}")
     return "\n".join(lines)
 
 

@@ -23,7 +23,14 @@ import torch
 from pursuit.config import Validated, param
 from pursuit.control.nac import evaluated_theta
 from pursuit.learn.checkpoint import load_checkpoint
-from pursuit.learn.loop import LearnerConfig, LearnerState, learner_step, observation_tensors
+from pursuit.learn.loop import (
+    ACCELERATIONS,
+    LearnerConfig,
+    LearnerState,
+    closed_loop_gain,
+    learner_step,
+    observation_tensors,
+)
 from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, record, with_actor
 from pursuit.rng import derived_seed, numpy_stream, torch_stream
 from pursuit.world.scene import World
@@ -79,11 +86,13 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
              oracle: bool = False) -> dict:
     """Track one test trajectory; returns the RMSE and the traces (deg/sample, m), and with ``keep_frames`` the
     fine fovea at every step as ``frames`` (T, 55, 55) uint8. ``oracle`` drives the eye with the oracle's action
-    (:func:`pursuit.learn.references.oracle_actions`) instead of the learner's."""
+    (:func:`pursuit.learn.references.oracle_actions`) instead of the learner's. When the learner acts, the traces
+    include ``expected`` (T, 2), the policy's expected acceleration (deg/sample²), and ``ideal`` (T, 2), the slip
+    just seen (deg/sample), from which :func:`closed_loop_gains` measures the gain as training does."""
     rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
-    target, eye, gaze, frames = [], [], [], []
+    target, eye, gaze, frames, expected, ideal = [], [], [], [], [], []
     for _ in range(len(case.arm_deg) - 1):
         if keep_frames:
             frames.append(np.clip(step.fine * 255 + 0.5, 0, 255).astype(np.uint8))
@@ -96,6 +105,9 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
         else:
             decision, learner = learner_step(cfg, learner, windows, proprio, reset, learn=False, act=not still_eye,
                                              greedy=greedy, visual_off=condition == "proprio")
+            if not still_eye:
+                expected.append((decision.probs[0].double().cpu().numpy() * ACCELERATIONS).sum(-1))
+                ideal.append(step.foveated_slip_deg())
             step = world.step(decision.actions[0])
         target.append(step.target_velocity_deg)
         eye.append(step.eye_velocity_deg)
@@ -104,8 +116,26 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     target, eye = np.asarray(target), np.asarray(eye)
     out = {"rmse": float(np.sqrt(np.mean((target - eye) ** 2))), "target": target, "eye": eye,
            "gaze_on_palm": np.asarray(gaze)}
+    if expected:
+        out["expected"], out["ideal"] = np.asarray(expected), np.asarray(ideal)
     if keep_frames:
         out["frames"] = np.stack(frames)
+    return out
+
+
+def closed_loop_gains(rows: list[dict]) -> dict[str, float]:
+    """Closed-loop gain and correlation per axis over the traces of :func:`run_case` (pooled over trajectories):
+    the slope of the policy's expected acceleration on the ideal one, as training logs it
+    (:func:`pursuit.learn.loop.closed_loop_gain`); empty when no learner acted."""
+    if not rows or "expected" not in rows[0]:
+        return {}
+    expected, ideal = (np.concatenate([r[k] for r in rows]) for k in ("expected", "ideal"))
+    out = {}
+    for axis, name in enumerate(("pan", "tilt")):
+        e, i = expected[:, axis], ideal[:, axis]
+        moments = {"ideal": i.mean(), "expected": e.mean(), "ideal_sq": (i * i).mean(), "expected_sq": (e * e).mean(),
+                   "cross": (i * e).mean()}
+        out.update(closed_loop_gain({k: float(v) for k, v in moments.items()}, name))
     return out
 
 
@@ -175,10 +205,11 @@ def _policy_seed(ecfg: EvalConfig, trajectory: int) -> int:
 def _tracked(world: World, frozen: LearnerConfig, learner: LearnerState, cases: list, condition: str, mode: str,
              ecfg: EvalConfig, progress, name: str) -> dict:
     """RMSE summary of ``learner`` on every case in one condition and mode (trajectory i samples with the policy
-    seed of :func:`_policy_seed`), reported to ``progress`` as ``name``."""
-    rmses = [run_case(world, frozen, learner, c, condition, mode == "greedy", _policy_seed(ecfg, i))["rmse"]
-             for i, c in enumerate(cases)]
-    summary = _summary(rmses)
+    seed of :func:`_policy_seed`) with its closed-loop gains (:func:`closed_loop_gains`), reported to ``progress``
+    as ``name``."""
+    rows = [run_case(world, frozen, learner, c, condition, mode == "greedy", _policy_seed(ecfg, i))
+            for i, c in enumerate(cases)]
+    summary = {**_summary([r["rmse"] for r in rows]), **closed_loop_gains(rows)}
     if progress:
         progress(name, summary)
     return summary
