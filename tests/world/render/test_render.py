@@ -180,3 +180,35 @@ def test_textured_hand_needs_mujoco(robot):
         RenderConfig(backend="pybullet", hand_texture="dead_leaves")
     with pytest.raises(ConfigError, match="needs the MuJoCo backend"):  # "auto" that fell back to pybullet
         PybulletRenderer(RenderConfig(backend="auto", hand_texture="dead_leaves"), robot)
+
+
+def test_mujoco_texture_that_fits_its_allocation_is_written_in_place_and_renders_as_a_recompiled_one(mj, robot, pose):
+    """A smaller texture overwrites the allocation without a recompile (the plane's texture changes shape with
+    its distance); the image is the one a renderer compiled for that texture shows."""
+    from pursuit.world.render.mujoco_backend import MujocoRenderer
+
+    rng = np.random.default_rng(3)
+    big, small, other = (rng.random(shape).astype(np.float32) for shape in ((300, 420), (170, 250), (200, 96)))
+    compiles = []
+    real = mj._compile
+    mj._compile = lambda: compiles.append(1) or real()
+    try:
+        eye = mj.kin.gaze_angles_to_point(_texture_point(mj, 0.4, 0.45)[None])[0]
+        mj.set_texture(big)
+        n = len(compiles)
+        for texture in (small, other):
+            mj.set_texture(texture)  # both fit the big one's allocation
+            assert len(compiles) == n
+            fresh = MujocoRenderer(RenderConfig(backend="mujoco"), robot)
+            try:
+                fresh.set_texture(texture)  # larger than its 8 x 8 start: compiled for this shape
+                a = pose(mj, OUT_OF_VIEW_ARM, eye).render_window()
+                b = pose(fresh, OUT_OF_VIEW_ARM, eye).render_window()
+            finally:
+                fresh.close()
+            assert a.std() > 0.05 and np.array_equal(a, b)
+        mj.set_texture(rng.random((320, 430)).astype(np.float32))  # larger than any so far: compiled again
+        assert len(compiles) == n + 1
+    finally:
+        mj._compile = real
+        mj.set_texture(np.full((8, 8), 0.5, np.float32))

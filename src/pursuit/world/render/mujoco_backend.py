@@ -105,6 +105,7 @@ class MujocoRenderer(SceneRenderer):
         m.vis.map.znear, m.vis.map.zfar = self.cfg.near_m / m.stat.extent, self.cfg.far_m / m.stat.extent
         self.cam_id = mj.mj_name2id(m, mj.mjtObj.mjOBJ_CAMERA, "reye")
         self.tex_id = mj.mj_name2id(m, mj.mjtObj.mjOBJ_TEXTURE, "plane_tex")
+        self._tex_capacity = self._tex.size  # texels allocated for the plane's texture in m.tex_data
         self.plane_geom = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "plane_geom")
         self._qadr = {n: m.jnt_qposadr[mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, n)]
                       for n in ARM_JOINTS + WRIST_JOINTS + EYE_JOINTS}
@@ -200,17 +201,20 @@ class MujocoRenderer(SceneRenderer):
         self.data.mocap_quat[0] = _quat_wxyz(plane_rotation(self._plane[1]))
 
     def set_texture(self, image: np.ndarray) -> None:
-        """See :meth:`Renderer.set_texture`. Same shape: overwrite the texture and re-upload it; else recompile."""
+        """See :meth:`Renderer.set_texture`. A texture that fits the plane texture's allocation in the model (the
+        largest shape compiled so far) is written in place, with the model's width and height set to its shape, and
+        re-uploaded; a larger one recompiles the model. Both render the same image (tested), but a recompile costs
+        about 0.3 s, and the plane's texture changes shape at every new distance (it is low-passed for it)."""
         tex = (np.clip(np.asarray(image, np.float32), 0, 1) * 255 + 0.5).astype(np.uint8)
         if np.array_equal(tex, self._tex):
             return
-        same_shape = tex.shape == self._tex.shape
         self._tex = tex
-        if not same_shape:
+        if tex.size > self._tex_capacity:
             self._compile()
             return
         m = self.model
         adr, n = m.tex_adr[self.tex_id], tex.size * 3
+        m.tex_height[self.tex_id], m.tex_width[self.tex_id] = tex.shape
         m.tex_data[adr:adr + n] = np.repeat(tex[::-1, :, None], 3, 2).reshape(-1)
         self.gl.make_current()
         self.mj.mjr_uploadTexture(m, self.ctx, self.tex_id)
