@@ -14,6 +14,7 @@ Errors are :class:`ConfigError` and always name the dotted key and the allowed r
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import re
@@ -90,7 +91,7 @@ class Validated:
     RETIRED: ClassVar[dict[str, str]] = {}
 
     def __post_init__(self) -> None:
-        hints = get_type_hints(type(self))
+        hints = _type_hints(type(self))
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
             _check_type(f.name, value, hints[f.name])
@@ -192,7 +193,7 @@ def from_dict(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
     if not isinstance(data, dict):
         where = f"{prefix.rstrip('.')} " if prefix else "the top level "
         raise ConfigError(f"{where}must be a table of settings (key = value), got {type(data).__name__} {data!r:.60}")
-    hints = get_type_hints(cls)
+    hints = _type_hints(cls)
     known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
     retired = getattr(cls, "RETIRED", {})
     for key in [k for k in data if k in retired and k not in known]:
@@ -225,11 +226,19 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """The resolved annotations of a config class, once per class: resolving them evaluates every annotation's
+    string (``from __future__ import annotations``), about 2.5 ms, and configs are built thousands of times
+    (every ``dataclasses.replace``)."""
+    return get_type_hints(cls)
+
+
 def _refuse_retired(cls: type, key: str) -> None:
     """ConfigError with the reason when the dotted ``key`` names a retired setting of ``cls``'s tree."""
     *path, last = key.split(".")
     for part in path:
-        tp = get_type_hints(cls).get(part) if is_dataclass(cls) else None
+        tp = _type_hints(cls).get(part) if is_dataclass(cls) else None
         if tp is None or not is_dataclass(tp):
             return  # not a table: _set_dotted names the unknown key
         cls = tp
@@ -307,7 +316,7 @@ def describe(cls: type, prefix: str = "", instance: Any = None) -> list[str]:
     """One line per setting: dotted key, default, allowed range and doc (for ``pursuit config``). Defaults are read
     off a default instance, so a nested config whose parent sets other defaults shows the parent's."""
     lines = []
-    hints = get_type_hints(cls)
+    hints = _type_hints(cls)
     instance = cls() if instance is None else instance
     for f in fields(cls):
         tp = hints[f.name]
