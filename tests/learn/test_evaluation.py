@@ -35,7 +35,7 @@ def test_conditions_remove_what_they_claim(tmp_path, monkeypatch):
             seen.clear()
             res = ev.run_case(world, ev.frozen_learner_config(cfg.learner), learner, case, condition, False, 0)
             assert np.isfinite(res["rmse"]) and res["target"].shape == (5, 2)
-            assert res["expected"].shape == res["ideal"].shape == (5, 2)  # what the gain is measured from
+            assert res["expected"].shape == res["ideal"].shape == res["logit_sd"].shape == (5, 2)  # for the gain
             for k, (proprio, kw) in enumerate(seen):
                 assert kw["learn"] is False
                 assert kw["visual_off"] == (condition == "proprio")
@@ -59,10 +59,11 @@ def test_closed_loop_gains_is_the_slope_of_expected_on_ideal_pooled_over_traject
     for _ in range(3):
         ideal = rng.normal(size=(400, 2))
         expected = ideal * np.array([0.7, -0.2]) + 0.1 * rng.normal(size=(400, 2)) + 0.3
-        rows.append({"ideal": ideal, "expected": expected})
+        rows.append({"ideal": ideal, "expected": expected, "logit_sd": np.array([[2.0, 0.5], [4.0, 1.5]])})
     gains = ev.closed_loop_gains(rows)
     assert gains["gain_pan"] == pytest.approx(0.7, abs=0.02) and gains["gain_tilt"] == pytest.approx(-0.2, abs=0.02)
     assert gains["gain_corr_pan"] > 0.95 and gains["gain_corr_tilt"] < -0.8
+    assert gains["logit_sd_visual"] == 3.0 and gains["logit_sd_proprio"] == 1.0  # mean over every step
     assert ev.closed_loop_gains([]) == {}
 
 

@@ -87,12 +87,13 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     """Track one test trajectory; returns the RMSE and the traces (deg/sample, m), and with ``keep_frames`` the
     fine fovea at every step as ``frames`` (T, 55, 55) uint8. ``oracle`` drives the eye with the oracle's action
     (:func:`pursuit.learn.references.oracle_actions`) instead of the learner's. When the learner acts, the traces
-    include ``expected`` (T, 2), the policy's expected acceleration (deg/sample²), and ``ideal`` (T, 2), the slip
-    just seen (deg/sample), from which :func:`closed_loop_gains` measures the gain as training does."""
+    include ``expected`` (T, 2), the policy's expected acceleration (deg/sample²), ``ideal`` (T, 2), the slip
+    just seen (deg/sample), from which :func:`closed_loop_gains` measures the gain as training does, and
+    ``logit_sd`` (T, 2), the logit SD that the visual and the proprioceptive pathway contribute."""
     rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
-    target, eye, gaze, frames, expected, ideal = [], [], [], [], [], []
+    target, eye, gaze, frames, expected, ideal, logit_sd = [], [], [], [], [], [], []
     for _ in range(len(case.arm_deg) - 1):
         if keep_frames:
             frames.append(np.clip(step.fine * 255 + 0.5, 0, 255).astype(np.uint8))
@@ -108,6 +109,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
             if not still_eye:
                 expected.append((decision.probs[0].double().cpu().numpy() * ACCELERATIONS).sum(-1))
                 ideal.append(step.foveated_slip_deg())
+                logit_sd.append([float(decision.diagnostics[f"logit_sd_{k}"][0]) for k in ("visual", "proprio")])
             step = world.step(decision.actions[0])
         target.append(step.target_velocity_deg)
         eye.append(step.eye_velocity_deg)
@@ -117,7 +119,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     out = {"rmse": float(np.sqrt(np.mean((target - eye) ** 2))), "target": target, "eye": eye,
            "gaze_on_palm": np.asarray(gaze)}
     if expected:
-        out["expected"], out["ideal"] = np.asarray(expected), np.asarray(ideal)
+        out["expected"], out["ideal"], out["logit_sd"] = np.asarray(expected), np.asarray(ideal), np.asarray(logit_sd)
     if keep_frames:
         out["frames"] = np.stack(frames)
     return out
@@ -126,11 +128,13 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
 def closed_loop_gains(rows: list[dict]) -> dict[str, float]:
     """Closed-loop gain and correlation per axis over the traces of :func:`run_case` (pooled over trajectories):
     the slope of the policy's expected acceleration on the ideal one, as training logs it
-    (:func:`pursuit.learn.loop.closed_loop_gain`); empty when no learner acted."""
+    (:func:`pursuit.learn.loop.closed_loop_gain`), and the mean logit SD of each pathway (``logit_sd_visual``,
+    ``logit_sd_proprio``); empty when no learner acted."""
     if not rows or "expected" not in rows[0]:
         return {}
     expected, ideal = (np.concatenate([r[k] for r in rows]) for k in ("expected", "ideal"))
-    out = {}
+    logit_sd = np.concatenate([r["logit_sd"] for r in rows]).mean(0)
+    out = {"logit_sd_visual": float(logit_sd[0]), "logit_sd_proprio": float(logit_sd[1])}
     for axis, name in enumerate(("pan", "tilt")):
         e, i = expected[:, axis], ideal[:, axis]
         moments = {"ideal": i.mean(), "expected": e.mean(), "ideal_sq": (i * i).mean(), "expected_sq": (e * e).mean(),
