@@ -47,24 +47,24 @@ def test_conditions_remove_what_they_claim(tmp_path, monkeypatch):
         still = ev.run_case(world, ev.frozen_learner_config(cfg.learner), learner, case, "vision_proprio", True, 0,
                             still_eye=True)["rmse"]
         assert ev.still_eye_rmse(world, case) == pytest.approx(still, rel=1e-6)  # run_case keeps float32 traces
-        assert ev.closed_loop_gains([ev.run_case(world, ev.frozen_learner_config(cfg.learner), learner, case,
+        assert ev.controller_summary([ev.run_case(world, ev.frozen_learner_config(cfg.learner), learner, case,
                                                  "vision_proprio", True, 0, still_eye=True)]) == {}
     finally:
         world.close()
 
 
-def test_closed_loop_gains_is_the_slope_of_expected_on_ideal_pooled_over_trajectories():
+def test_controller_summary_is_the_slope_of_expected_on_ideal_pooled_over_trajectories():
     rng = np.random.default_rng(0)
     rows = []
     for _ in range(3):
         ideal = rng.normal(size=(400, 2))
         expected = ideal * np.array([0.7, -0.2]) + 0.1 * rng.normal(size=(400, 2)) + 0.3
         rows.append({"ideal": ideal, "expected": expected, "logit_sd": np.array([[2.0, 0.5], [4.0, 1.5]])})
-    gains = ev.closed_loop_gains(rows)
+    gains = ev.controller_summary(rows)
     assert gains["gain_pan"] == pytest.approx(0.7, abs=0.02) and gains["gain_tilt"] == pytest.approx(-0.2, abs=0.02)
     assert gains["gain_corr_pan"] > 0.95 and gains["gain_corr_tilt"] < -0.8
     assert gains["logit_sd_visual"] == 3.0 and gains["logit_sd_proprio"] == 1.0  # mean over every step
-    assert ev.closed_loop_gains([]) == {}
+    assert ev.controller_summary([]) == {}
 
 
 def test_visual_off_gives_constant_visual_input():

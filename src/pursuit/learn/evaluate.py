@@ -88,7 +88,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     fine fovea at every step as ``frames`` (T, 55, 55) uint8. ``oracle`` drives the eye with the oracle's action
     (:func:`pursuit.learn.references.oracle_actions`) instead of the learner's. When the learner acts, the traces
     include ``expected`` (T, 2), the policy's expected acceleration (deg/sample²), ``ideal`` (T, 2), the slip
-    just seen (deg/sample), from which :func:`closed_loop_gains` measures the gain as training does, and
+    just seen (deg/sample), from which :func:`controller_summary` measures the gain as training does, and
     ``logit_sd`` (T, 2), the logit SD that the visual and the proprioceptive pathway contribute."""
     rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
@@ -125,7 +125,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     return out
 
 
-def closed_loop_gains(rows: list[dict]) -> dict[str, float]:
+def controller_summary(rows: list[dict]) -> dict[str, float]:
     """Closed-loop gain and correlation per axis over the traces of :func:`run_case` (pooled over trajectories):
     the slope of the policy's expected acceleration on the ideal one, as training logs it
     (:func:`pursuit.learn.loop.closed_loop_gain`), and the mean logit SD of each pathway (``logit_sd_visual``,
@@ -209,11 +209,11 @@ def _policy_seed(ecfg: EvalConfig, trajectory: int) -> int:
 def _tracked(world: World, frozen: LearnerConfig, learner: LearnerState, cases: list, condition: str, mode: str,
              ecfg: EvalConfig, progress, name: str) -> dict:
     """RMSE summary of ``learner`` on every case in one condition and mode (trajectory i samples with the policy
-    seed of :func:`_policy_seed`) with its closed-loop gains (:func:`closed_loop_gains`), reported to ``progress``
+    seed of :func:`_policy_seed`) with its gains and logit SDs (:func:`controller_summary`), reported to ``progress``
     as ``name``."""
     rows = [run_case(world, frozen, learner, c, condition, mode == "greedy", _policy_seed(ecfg, i))
             for i, c in enumerate(cases)]
-    summary = {**_summary([r["rmse"] for r in rows]), **closed_loop_gains(rows)}
+    summary = {**_summary([r["rmse"] for r in rows]), **controller_summary(rows)}
     if progress:
         progress(name, summary)
     return summary
