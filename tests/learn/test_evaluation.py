@@ -53,7 +53,7 @@ def test_conditions_remove_what_they_claim(tmp_path, monkeypatch):
         world.close()
 
 
-def test_controller_summary_is_the_slope_of_expected_on_ideal_pooled_over_trajectories():
+def test_controller_summary_pools_the_gain_and_the_logit_sds_over_trajectories():
     rng = np.random.default_rng(0)
     rows = []
     for _ in range(3):
