@@ -197,7 +197,7 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
 
     torch.set_num_threads(cfg.train.threads)  # as training does: parallel evaluations must not oversubscribe
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed,
-                      sampling_draw=args.sampling_draw)
+                      sampling_draw=args.sampling_draw, online_actor=args.online_actor)
     modes = tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
         raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
@@ -224,6 +224,7 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
         world.close()
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
                                            "test_seed": ecfg.test_seed, "sampling_draw": ecfg.sampling_draw,
+                                           "online_actor": ecfg.online_actor,
                                            "world_overrides": args.world_overrides},
            "checkpoints": results}
     out_file.write_text(json.dumps(out, indent=2))

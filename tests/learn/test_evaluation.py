@@ -208,3 +208,22 @@ def test_evaluations_test_the_average_of_theta_when_it_is_kept(tmp_path):
     _, loaded, _ = load_run_checkpoint(tmp_path / "run")
     assert torch.equal(loaded.nac.theta, loaded.nac.theta_average)
     assert not torch.equal(loaded.nac.theta, st.nac.theta)
+
+
+def test_online_actor_tests_theta_instead_of_its_average(monkeypatch):
+    """EvalConfig.online_actor (``pursuit evaluate --online-actor``): θ as it acted in training, paired with θ̄ of
+    the same checkpoint on the same trajectories."""
+    from dataclasses import replace
+
+    averaged = short_config("learner.controller.actor_average_half_life=10")
+    st = init_learner(averaged.learner, 0)
+    st = replace(st, nac=replace(st.nac, theta_average=st.nac.theta + 1.0))
+    tested = []
+    monkeypatch.setattr(ev, "test_cases", lambda ecfg, world: [None])
+    monkeypatch.setattr(ev, "still_eye_rmse", lambda world, case: 1.0)
+    monkeypatch.setattr(ev, "run_case", lambda world, cfg, learner, *a: tested.append(learner.nac.theta) or {"rmse": 0.5})
+    for online, expected in ((False, st.nac.theta_average), (True, st.nac.theta)):
+        tested.clear()
+        ev.evaluate_learner(None, averaged.learner, st, ev.EvalConfig(n_trajectories=1, online_actor=online),
+                            modes=("greedy",), conditions=("vision_proprio",))
+        assert len(tested) == 1 and torch.equal(tested[0], expected)

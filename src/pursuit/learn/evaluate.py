@@ -49,6 +49,8 @@ class EvalConfig(Validated):
     test_seed: int = param(2018, low=0, doc="seed of the test trajectories, textures and action sampling")
     sampling_draw: int = param(0, low=0, doc="another draw of the sampled actions on the same trajectories (0: the "
                                "protocol's own): repeated draws measure how much of a sampled RMSE is chance")
+    online_actor: bool = param(False, doc="test θ, the actor as it acted in training, instead of its moving average "
+                               "θ̄ (runs with controller.actor_average_half_life > 0; the same actor otherwise)")
 
 
 @dataclass(frozen=True)
@@ -163,7 +165,7 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     and the supervised actors (V+P, and proprioception alone; both modes) on the same trajectories
     (:mod:`pursuit.learn.references`)."""
     frozen = frozen_learner_config(cfg)
-    learner = evaluated_learner(cfg, learner)
+    learner = learner if ecfg.online_actor else evaluated_learner(cfg, learner)
     cases = test_cases(ecfg, world)
     out: dict = {}
     if references:
