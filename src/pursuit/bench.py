@@ -36,8 +36,10 @@ def matmul_gflops(size: int = 1024, n: int = 20) -> dict[str, float]:
             "torch_threads": torch.get_num_threads()}
 
 
-def bench_world(backend: str, n_steps: int = 100, seed: int = 0) -> dict[str, float]:
-    """ms per env step (render + kinematics + senses) and per 110x110 render for one backend."""
+def bench_world(backend: str, n_steps: int = 100, seed: int = 0, n_textures: int = 5) -> dict[str, float]:
+    """ms per env step (render + kinematics + senses), per 110x110 render, and per texture change (a new plane
+    texture at a new distance: loaded, low-passed for the distance and put on the plane; training makes one every
+    ``world.schedule.reset_it`` iterations) for one backend."""
     from pursuit.world.render.base import RenderConfig
     from pursuit.world.scene import World, WorldConfig
 
@@ -47,10 +49,12 @@ def bench_world(backend: str, n_steps: int = 100, seed: int = 0) -> dict[str, fl
     try:
         step_ms = median_ms(lambda: world.step(rng.integers(0, 11, size=2)), n_steps)
         render_ms = median_ms(world.renderer.render_window, n_steps)
+        texture_ms = median_ms(world._new_texture, n_textures, warmup=1)
         name = type(world.renderer).__name__
     finally:
         world.close()
-    return {"backend": name, "env_step_ms": step_ms, "render_window_ms": render_ms}
+    return {"backend": name, "env_step_ms": step_ms, "render_window_ms": render_ms, "texture_change_ms": texture_ms,
+            "texture_change_ms_per_it": texture_ms / cfg.schedule.reset_it}
 
 
 def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] = ("predictive",),

@@ -42,3 +42,11 @@ def test_a_world_process_takes_the_render_off_the_training_limit():
     assert math.isclose(piped["ratio_to_limit"], 25.0 / piped["limit_ms"])
     text = format_report(report)
     assert "training mujoco, world process: iteration_ms 25.00" in text and "training pybullet: unavailable" in text
+
+
+def test_bench_world_times_a_texture_change():
+    from pursuit.bench import bench_world
+
+    out = bench_world("mujoco", n_steps=2, n_textures=2)
+    assert out["texture_change_ms"] > 0 and out["env_step_ms"] > 0 and out["render_window_ms"] > 0
+    assert out["texture_change_ms_per_it"] == out["texture_change_ms"] / 500  # one change per reset period
