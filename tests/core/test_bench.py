@@ -46,7 +46,9 @@ def test_a_world_process_takes_the_render_off_the_training_limit():
 
 def test_bench_world_times_a_texture_change():
     from pursuit.bench import bench_world
+    from pursuit.world.scene import WorldConfig
 
     out = bench_world("mujoco", n_steps=2, n_textures=2)
     assert out["texture_change_ms"] > 0 and out["env_step_ms"] > 0 and out["render_window_ms"] > 0
-    assert out["texture_change_ms_per_it"] == out["texture_change_ms"] / 500  # one change per reset period
+    per_it = out["texture_change_ms"] / WorldConfig().schedule.reset_it  # one change per reset period
+    assert out["texture_change_ms_per_it"] == per_it
