@@ -227,3 +227,48 @@ def test_online_actor_tests_theta_instead_of_its_average(monkeypatch):
         ev.evaluate_learner(None, averaged.learner, st, ev.EvalConfig(n_trajectories=1, online_actor=online),
                             modes=("greedy",), conditions=("vision_proprio",))
         assert len(tested) == 1 and torch.equal(tested[0], expected)
+
+
+def test_read_arm_as_parked_replaces_the_arm_and_keeps_the_eye():
+    from pursuit.senses.proprio import N_ARM_READINGS, N_PROPRIO, read_arm_as_parked
+
+    readings = np.random.default_rng(0).normal(size=(3, N_PROPRIO)).astype(np.float32)
+    parked = read_arm_as_parked(readings, (1.0, 2.0, 3.0, 4.0))
+    assert np.array_equal(parked[:, :4], np.tile([1.0, 2.0, 3.0, 4.0], (3, 1)))
+    assert not parked[:, 4:N_ARM_READINGS].any()
+    assert np.array_equal(parked[:, N_ARM_READINGS:], readings[:, N_ARM_READINGS:])  # the eye's stay real
+    assert not np.array_equal(readings, parked)  # a copy: the input is untouched
+    assert np.array_equal(read_arm_as_parked(parked, (1.0, 2.0, 3.0, 4.0)), parked)
+
+
+@pytest.mark.parametrize("rate", [0.0, 0.5, 1.0])
+def test_arm_dropout_reads_the_arm_as_parked_on_that_share_of_training_steps(tmp_path, monkeypatch, rate):
+    """``train.arm_dropout``: the learner gets the vision-only test's arm readings (parked pose, no motion) with that
+    probability per step, in both session types, the eye's readings untouched; 0 changes nothing."""
+    import pursuit.learn.train as tr
+
+    cfg = short_config("train.iterations=120", f"train.arm_dropout={rate}")
+    raw, given = [], []
+    real_obs, real_decide = tr.observation_tensors, tr.learner_decide
+
+    def observe(steps):
+        out = real_obs(steps)
+        raw.append(out[1].clone())
+        return out
+
+    def decide(lcfg, st, windows, proprio, *args, **kw):
+        given.append(proprio.clone())
+        return real_decide(lcfg, st, windows, proprio, *args, **kw)
+
+    monkeypatch.setattr(tr, "observation_tensors", observe)
+    monkeypatch.setattr(tr, "learner_decide", decide)
+    train(tmp_path / "run", cfg, progress=False)
+    raw, given = torch.cat(raw), torch.cat(given)
+    rest = torch.tensor(cfg.world.arm_rest.pose_deg)
+    parked = (given[:, :4] == rest).all(-1) & (given[:, 4:12] == 0).all(-1)
+    moving = ~((raw[:, :4] - rest).abs().lt(1e-4).all(-1) & (raw[:, 4:12] == 0).all(-1))
+    assert moving.sum() > 30  # the arm babbles in view in part of the run, so there is something to replace
+    assert torch.equal(given[:, 12:], raw[:, 12:])
+    assert torch.equal(given[~parked], raw[~parked])
+    share = float(parked[moving].float().mean())
+    assert share == pytest.approx(rate, abs=0.15) and (share in (0.0, 1.0)) == (rate in (0.0, 1.0))

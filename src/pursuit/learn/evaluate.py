@@ -33,11 +33,11 @@ from pursuit.learn.loop import (
 )
 from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, record, with_actor
 from pursuit.rng import derived_seed, numpy_stream, torch_stream
+from pursuit.senses.proprio import read_arm_as_parked
 from pursuit.world.scene import World
 from pursuit.world.trajectory import babble_trajectory
 
 CONDITIONS = ("vision_proprio", "vision", "proprio")
-N_ARM_READINGS = 12  # arm position, velocity, acceleration lead the 16 proprioceptive numbers
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -101,8 +101,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
             frames.append(np.clip(step.fine * 255 + 0.5, 0, 255).astype(np.uint8))
         windows, proprio, reset = observation_tensors([step])
         if condition == "vision":
-            proprio[:, :4] = torch.from_numpy(rest)
-            proprio[:, 4:N_ARM_READINGS] = 0.0
+            proprio = torch.from_numpy(read_arm_as_parked(proprio.numpy(), rest))
         if oracle:
             step = world.step(oracle_actions(step))
         else:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from pursuit.config import Validated, param
+from pursuit.config import ConfigError, Validated, param
 from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
 from pursuit.control.policy import (
     PROPRIO_LAYERS,
@@ -64,10 +64,10 @@ class TrainConfig(Validated):
         "cpu", doc="where the learner computes: cpu, cuda, or auto (cuda when torch sees a GPU); the world and the "
         "policy's random streams stay on the CPU, so a run starts from the same state on every device")
     divergence_limit: float = param(1e6, low=1.0, doc="stop when |TD error| or a feature exceeds this")
+    arm_dropout: float = param(0.0, low=0.0, high=1.0, doc="probability per training step that the learner reads the "
+                               "arm as parked, as in the vision-only test (docs/controller.md); 0 is the paper's")
 
     def _check(self) -> None:
-        from pursuit.config import ConfigError
-
         if self.resume_every_it % self.log_every_it:
             raise ConfigError(f"resume_every_it = {self.resume_every_it} must be a multiple of "
                               f"log_every_it = {self.log_every_it} (checkpoints fall on window boundaries)")
@@ -114,8 +114,6 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        from pursuit.config import ConfigError
-
         raise ConfigError("train.device = \"cuda\" but torch sees no CUDA device (torch.cuda.is_available() is False: "
                           "no GPU or driver, or a CPU build of torch); use \"cpu\" or \"auto\"")
     return torch.device(name)

@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from pursuit.config import ConfigError, differing_keys, to_dict
@@ -50,6 +51,7 @@ from pursuit.learn.run import (
 from pursuit.learn.run_config import RunConfig
 from pursuit.learn.run_folder import hold_run_folders, remove_orphan_temporaries, removed_on_failure
 from pursuit.learn.stopping import StopFlag, TrainingStopped, stop_on_signals
+from pursuit.senses.proprio import read_arm_as_parked
 from pursuit.world.scene import World, WorldStep
 
 log = logging.getLogger(__name__)
@@ -225,6 +227,7 @@ def _iterate(trials: Trials, state: TrainState, pool: LocalWorlds, sinks: list[M
                 pool.wait(members)  # frames and proprioception of t
             with state.clock.timing("learner"):
                 windows, proprio, reset = observation_tensors([pool.steps[i] for i in members])
+                proprio = _arm_dropout(trials, members, state.learners[g], proprio)
                 # encode; reward r(t) of the previous action; actor-critic update; a(t)
                 decision, finish = learner_decide(cfg.learner, state.learners[g], windows, proprio, reset,
                                                   act=it >= tcfg.controller_start_it)
@@ -253,6 +256,18 @@ def _iterate(trials: Trials, state: TrainState, pool: LocalWorlds, sinks: list[M
 
 
 # ----------------------------------------------------------------------------------------------- helpers
+def _arm_dropout(trials: Trials, members: list[int], learner: LearnerState, proprio: torch.Tensor) -> torch.Tensor:
+    """The readings (B, 16) with each trial's arm read as parked (the vision-only test's input) with probability
+    ``train.arm_dropout`` (docs/controller.md, "Reading the arm as parked"), drawn from the trial's policy stream so
+    that a run stays reproducible; the default (0) draws nothing."""
+    rate = trials.cfgs[0].train.arm_dropout
+    if rate == 0:
+        return proprio
+    parked = torch.cat([torch.rand(1, generator=gen) < rate for gen in learner.policy_gens])
+    rest = np.stack([trials.cfgs[i].world.arm_rest.pose_deg for i in members])
+    return torch.where(parked[:, None], torch.from_numpy(read_arm_as_parked(proprio.numpy(), rest)), proprio)
+
+
 def check_batchable(cfgs: list[RunConfig]) -> None:
     """Trials trained together must share every setting but the seed (one learner layout, one schedule)."""
     ref = to_dict(cfgs[0])

@@ -19,6 +19,7 @@ PROPRIO_NAMES = (
     + ["eye_pos_pan", "eye_pos_tilt", "eye_vel_pan", "eye_vel_tilt"]
 )
 N_PROPRIO = len(PROPRIO_NAMES)  # 16
+N_ARM_READINGS = 12  # arm position, velocity, acceleration lead the 16 numbers
 
 
 @dataclass
@@ -55,3 +56,13 @@ def proprioception(readings: EncoderReadings) -> np.ndarray:
     acc = a[2] - 2 * a[1] + a[0]
     e = readings.eye_deg
     return np.concatenate([a[2], vel, acc, e[1], e[1] - e[0]]).astype(np.float32)
+
+
+def read_arm_as_parked(proprio: np.ndarray, rest_deg) -> np.ndarray:
+    """The readings (..., 16) with the arm's replaced by those of an arm parked at ``rest_deg`` (4,) deg: its pose,
+    zero velocity and acceleration; the eye's readings stay real. What the vision-only test gives the learner
+    (docs/model.md §9.1), and what ``train.arm_dropout`` gives it on some training steps (docs/controller.md)."""
+    out = np.array(proprio, dtype=np.float32, copy=True)
+    out[..., :4] = np.asarray(rest_deg, np.float32)
+    out[..., 4:N_ARM_READINGS] = 0.0
+    return out
