@@ -249,6 +249,9 @@ def _format_eval(out: dict) -> str:
             if isinstance(row, dict) and "mean" in row:
                 gain = "".join(f"  gain {axis} {row[f'gain_{axis}']:.2f}" for axis in ("pan", "tilt")
                                if f"gain_{axis}" in row)
+                gain += "".join(f"  feedback / feedforward {axis} {row[f'gain_feedback_{axis}']:.2f} / "
+                                f"{row[f'gain_feedforward_{axis}']:.2f}" for axis in ("pan", "tilt")
+                                if f"gain_feedback_{axis}" in row)
                 if row.get("logit_sd_visual"):
                     gain += f"  logit SD P/V {row['logit_sd_proprio'] / row['logit_sd_visual']:.2f}"
                 lines.append(f"  {key:<24} {row['mean']:.3f} ± {row['sem']:.3f}{gain}")

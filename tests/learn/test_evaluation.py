@@ -59,12 +59,32 @@ def test_controller_summary_pools_the_gain_and_the_logit_sds_over_trajectories()
     for _ in range(3):
         ideal = rng.normal(size=(400, 2))
         expected = ideal * np.array([0.7, -0.2]) + 0.1 * rng.normal(size=(400, 2)) + 0.3
-        rows.append({"ideal": ideal, "expected": expected, "logit_sd": np.array([[2.0, 0.5], [4.0, 1.5]])})
+        rows.append({"ideal": ideal, "expected": expected, "target": rng.normal(size=(400, 2)),
+                     "logit_sd": np.array([[2.0, 0.5], [4.0, 1.5]])})
     gains = ev.controller_summary(rows)
     assert gains["gain_pan"] == pytest.approx(0.7, abs=0.02) and gains["gain_tilt"] == pytest.approx(-0.2, abs=0.02)
     assert gains["gain_corr_pan"] > 0.95 and gains["gain_corr_tilt"] < -0.8
     assert gains["logit_sd_visual"] == 3.0 and gains["logit_sd_proprio"] == 1.0  # mean over every step
     assert ev.controller_summary([]) == {}
+
+
+def test_the_gain_splits_into_feedback_on_the_slip_and_feedforward_on_the_hands_acceleration():
+    """An actor that accelerates by 0.3 x the slip just seen plus 0.8 x the hand's acceleration over the coming step
+    (target[t] - target[t-1]) gets those two coefficients back, and a slip gain below either; a still eye's
+    summary is empty."""
+    rng = np.random.default_rng(1)
+    rows = []
+    for _ in range(4):
+        target = np.cumsum(rng.normal(scale=0.2, size=(300, 2)), axis=0)  # a smooth hand: velocity as a random walk
+        ideal = rng.normal(size=(300, 2))
+        hand_acc = np.concatenate([np.zeros((1, 2)), np.diff(target, axis=0)])
+        expected = 0.3 * ideal + 0.8 * hand_acc + 0.01 * rng.normal(size=(300, 2))
+        rows.append({"ideal": ideal, "expected": expected, "target": target, "logit_sd": np.ones((300, 2))})
+    gains = ev.controller_summary(rows)
+    for axis in ("pan", "tilt"):
+        assert gains[f"gain_feedback_{axis}"] == pytest.approx(0.3, abs=0.01)
+        assert gains[f"gain_feedforward_{axis}"] == pytest.approx(0.8, abs=0.02)
+        assert gains[f"gain_{axis}"] == pytest.approx(0.3, abs=0.05)  # the slip gain alone misses the feedforward
 
 
 def test_visual_off_gives_constant_visual_input():
@@ -156,6 +176,7 @@ def test_evaluate_command(tmp_path, capsys):
     # another draw of the sampled actions: the same trajectories, so greedy is unchanged and sampled is not
     assert main(["evaluate", str(run), "--trajectories", "2", "--length", "12", "--no-untrained", "--conditions",
                  "vision_proprio", "--sampling-draw", "1", "--out-file", str(tmp_path / "draw1.json")]) == 0
+    assert "feedback / feedforward pan" in capsys.readouterr().out  # the gain's split, printed beside the RMSE
     draw = json.loads((tmp_path / "draw1.json").read_text())
     assert draw["protocol"]["sampling_draw"] == 1 and out["protocol"]["sampling_draw"] == 0
     again = draw["checkpoints"]["40"]

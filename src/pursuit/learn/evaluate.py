@@ -130,7 +130,13 @@ def controller_summary(rows: list[dict]) -> dict[str, float]:
     """Closed-loop gain and correlation per axis over the traces of :func:`run_case` (pooled over trajectories):
     the slope of the policy's expected acceleration on the ideal one, as training logs it
     (:func:`pursuit.learn.loop.closed_loop_gain`), and the mean logit SD of each pathway (``logit_sd_visual``,
-    ``logit_sd_proprio``); empty when no learner acted."""
+    ``logit_sd_proprio``); empty when no learner acted.
+
+    Beside it, the split of the expected acceleration into feedback and feedforward (``gain_feedback_<axis>``,
+    ``gain_feedforward_<axis>``): the coefficients of a joint least-squares fit on the slip just seen and on the
+    hand's acceleration over the step that the action acts on (the change of the target velocity). The ideal
+    acceleration is their sum, so pursuit has 1 and 1; an eye that anticipates the hand and leaves little slip can
+    have a low slip gain and a high feedforward one (docs/controller.md, "Diagnostics")."""
     if not rows or "expected" not in rows[0]:
         return {}
     expected, ideal = (np.concatenate([r[k] for r in rows]) for k in ("expected", "ideal"))
@@ -141,6 +147,25 @@ def controller_summary(rows: list[dict]) -> dict[str, float]:
         moments = {"ideal": i.mean(), "expected": e.mean(), "ideal_sq": (i * i).mean(), "expected_sq": (e * e).mean(),
                    "cross": (i * e).mean()}
         out.update(closed_loop_gain({k: float(v) for k, v in moments.items()}, name))
+    out.update(_feedback_and_feedforward(rows))
+    return out
+
+
+def _feedback_and_feedforward(rows: list[dict]) -> dict[str, float]:
+    """Per axis, the joint least-squares coefficients of the expected acceleration on the slip just seen and on the
+    hand's acceleration over the next step (``target[t] − target[t−1]``: ``target`` holds the target velocity after
+    each action), pooled over the trajectories' steps 1..T−1; left out where the two regressors are degenerate."""
+    expected = np.concatenate([r["expected"][1:] for r in rows])
+    ideal = np.concatenate([r["ideal"][1:] for r in rows])
+    hand_acc = np.concatenate([np.diff(r["target"], axis=0) for r in rows])
+    out = {}
+    for axis, name in enumerate(("pan", "tilt")):
+        x = np.stack([ideal[:, axis], hand_acc[:, axis]], axis=1)
+        x = x - x.mean(0)
+        if len(x) < 3 or np.linalg.cond(x.T @ x) > 1e12:
+            continue
+        (feedback, feedforward), *_ = np.linalg.lstsq(x, expected[:, axis] - expected[:, axis].mean(), rcond=None)
+        out[f"gain_feedback_{name}"], out[f"gain_feedforward_{name}"] = float(feedback), float(feedforward)
     return out
 
 
