@@ -70,8 +70,7 @@ def test_controller_summary_pools_the_gain_and_the_logit_sds_over_trajectories()
 
 def test_the_gain_splits_into_feedback_on_the_slip_and_feedforward_on_the_hands_acceleration():
     """An actor that accelerates by 0.3 x the slip just seen plus 0.8 x the hand's acceleration over the coming step
-    (target[t] - target[t-1]) gets those two coefficients back, and a slip gain below either; a still eye's
-    summary is empty."""
+    (target[t] - target[t-1]) gets those two coefficients back, while the slip gain alone reads only the first."""
     rng = np.random.default_rng(1)
     rows = []
     for _ in range(4):
@@ -267,6 +266,7 @@ def test_arm_dropout_reads_the_arm_as_parked_on_that_share_of_training_steps(tmp
     """``train.arm_dropout``: the learner gets the vision-only test's arm readings (parked pose, no motion) with that
     probability per step, in both session types, the eye's readings untouched; 0 changes nothing."""
     import pursuit.learn.train as tr
+    from pursuit.senses.proprio import N_ARM_READINGS
 
     cfg = short_config("train.iterations=120", f"train.arm_dropout={rate}")
     raw, given = [], []
@@ -286,10 +286,10 @@ def test_arm_dropout_reads_the_arm_as_parked_on_that_share_of_training_steps(tmp
     train(tmp_path / "run", cfg, progress=False)
     raw, given = torch.cat(raw), torch.cat(given)
     rest = torch.tensor(cfg.world.arm_rest.pose_deg)
-    parked = (given[:, :4] == rest).all(-1) & (given[:, 4:12] == 0).all(-1)
-    moving = ~((raw[:, :4] - rest).abs().lt(1e-4).all(-1) & (raw[:, 4:12] == 0).all(-1))
+    parked = (given[:, :4] == rest).all(-1) & (given[:, 4:N_ARM_READINGS] == 0).all(-1)
+    moving = ~((raw[:, :4] - rest).abs().lt(1e-4).all(-1) & (raw[:, 4:N_ARM_READINGS] == 0).all(-1))
     assert moving.sum() > 30  # the arm babbles in view in part of the run, so there is something to replace
-    assert torch.equal(given[:, 12:], raw[:, 12:])
+    assert torch.equal(given[:, N_ARM_READINGS:], raw[:, N_ARM_READINGS:])
     assert torch.equal(given[~parked], raw[~parked])
     share = float(parked[moving].float().mean())
     assert share == pytest.approx(rate, abs=0.15) and (share in (0.0, 1.0)) == (rate in (0.0, 1.0))
