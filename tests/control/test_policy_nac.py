@@ -1,7 +1,5 @@
 """Actor gradients and the natural actor-critic on a problem with a known optimum."""
 
-from dataclasses import replace
-
 import pytest
 import torch
 
@@ -139,51 +137,6 @@ def test_entropy_step_raises_entropy_and_respects_allowed():
     h_old, h_new = entropy(fwd.probs), entropy(actor_forward(SMALL, new.theta, phi_v, phi_p).probs)
     assert (h_new[0] > h_old[0]).all()
     assert torch.equal(new.theta[1], st.theta[1])
-
-
-def test_distillation_gradient_matches_finite_differences_on_the_proprioceptive_layers():
-    """The gradient of Σ_i π_i log π_i^blind with the sighted π held fixed, on W3..W5 only; zero elsewhere."""
-    from pursuit.control.policy import PROPRIO_LAYERS, ActorLayout, distillation_gradient
-
-    gen = torch.Generator().manual_seed(3)
-    theta = init_actor(SMALL, 2, gen).double() + 0.3 * torch.randn(2, 2, ActorLayout.of(SMALL).n_params, generator=gen,
-                                                                    dtype=torch.float64)
-    phi_v = torch.randn(2, 6, generator=gen, dtype=torch.float64)
-    phi_p = torch.randn(2, 4, generator=gen, dtype=torch.float64)
-    target = actor_forward(SMALL, theta, phi_v, phi_p).probs
-
-    def cross(th):
-        return (target * actor_forward(SMALL, th, torch.zeros_like(phi_v), phi_p).probs.log()).sum(-1)  # (B, 2)
-
-    grad = distillation_gradient(SMALL, theta, phi_v, phi_p)
-    mask = ActorLayout.of(SMALL).mask(PROPRIO_LAYERS)
-    assert not grad[..., ~mask].any() and grad[..., mask].abs().sum() > 0
-    eps = 1e-6
-    for idx in torch.nonzero(mask).flatten():
-        bump = torch.zeros_like(theta)
-        bump[..., idx] = eps
-        numeric = (cross(theta + bump) - cross(theta - bump)) / (2 * eps)
-        assert torch.allclose(grad[..., idx], numeric, atol=1e-7), idx
-
-
-def test_distill_step_brings_the_blind_policy_towards_the_sighted_one():
-    from pursuit.control.nac import distill_step
-
-    cfg = NacConfig(actor=SMALL, proprio_distill=1.0, actor_step=0.02)  # a small step: local descent
-    st = init_nac(cfg, 2, torch.Generator().manual_seed(0))
-    st.theta += torch.randn(st.theta.shape, generator=torch.Generator().manual_seed(1))
-    phi_v, phi_p = torch.randn(2, 6), torch.randn(2, 4)
-
-    def kl(theta):  # KL(sighted || blind) per trial and axis, the sighted policy of the state before the step
-        sighted = actor_forward(SMALL, st.theta, phi_v, phi_p).probs
-        blind = actor_forward(SMALL, theta, torch.zeros_like(phi_v), phi_p).probs
-        return (sighted * (sighted.log() - blind.log())).sum(-1)
-
-    new = distill_step(cfg, st, phi_v, phi_p, torch.tensor([True, False]))
-    assert (kl(new.theta)[0] < kl(st.theta)[0]).all()
-    assert torch.equal(new.theta[1], st.theta[1])
-    assert torch.equal(distill_step(replace(cfg, proprio_distill=0.0), st, phi_v, phi_p, torch.tensor([True, True])).theta,
-                       st.theta)
 
 
 def test_pathway_logits_add_up_to_the_policy():

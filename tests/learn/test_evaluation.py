@@ -162,32 +162,6 @@ def test_proprio_learns_blind_only_masks_its_pathway_on_sighted_steps():
         replace(lcfg.controller, proprio_learns_blind_only=True)
 
 
-def test_proprio_distill_moves_only_the_proprioceptive_pathway(monkeypatch):
-    """From the same state, one training step with ``proprio_distill`` > 0 changes θ only on W3..W5 against the same
-    step without it (the RL and entropy steps are the same), and there it changes it."""
-    from dataclasses import replace
-
-    import pursuit.learn.loop as loop
-    from pursuit.control.policy import PROPRIO_LAYERS, ActorLayout
-
-    monkeypatch.setattr(loop.feat, "normalise", lambda vcfg, norm, phi_v: torch.ones_like(phi_v))  # past warm-up
-    lcfg = short_config().learner
-    windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(1))
-    st = init_learner(lcfg, 0)
-    for k in range(3):  # past the normalisers' first sample, so that φ_p is not zero
-        proprio = torch.randn(1, 16, generator=torch.Generator().manual_seed(k))
-        _, st = learner_step(lcfg, st, windows, proprio, torch.tensor([False]))
-    distil = replace(lcfg, controller=replace(lcfg.controller, proprio_distill=1.0))
-    gen_state = st.policy_gens[0].get_state()  # both steps draw the same action
-    _, plain = learner_step(lcfg, st, windows, proprio, torch.tensor([False]))
-    st.policy_gens[0].set_state(gen_state)
-    _, taught = learner_step(distil, st, windows, proprio, torch.tensor([False]))
-    mask = ActorLayout.of(lcfg.controller.actor).mask(PROPRIO_LAYERS)
-    change = taught.nac.theta - plain.nac.theta
-    assert not change[..., ~mask].any() and change[..., mask].abs().sum() > 0
-    assert torch.equal(taught.psi_prev, plain.psi_prev)
-
-
 def test_evaluate_command(tmp_path, capsys):
     run = tmp_path / "run"
     train(run, short_config("train.iterations=40", "train.eval_every_it=20"), progress=False)

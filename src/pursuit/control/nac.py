@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
-from pursuit.control.policy import N_AXES, ActorConfig, distillation_gradient, init_actor
+from pursuit.control.policy import N_AXES, ActorConfig, init_actor
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -63,10 +63,6 @@ class NacConfig(Validated):
     proprio_learns_blind_only: bool = param(False, doc="the proprioceptive pathway (W3, b3, W4, b4, W5) learns only "
                                             "from blind steps (visual_dropout), so it is trained as the whole "
                                             "controller and the visual pathway as its complement; false is the paper's")
-    proprio_distill: float = param(0.0, low=0.0, doc="kappa: at every step the proprioceptive pathway also climbs "
-                                   "kappa x (times alpha_p) the log-likelihood, under the blind policy (phi_v := 0), "
-                                   "of the sighted policy's probabilities: it learns to do in the dark what the whole "
-                                   "actor does in the light (self-supervised); 0 is the paper's")
 
     def _check(self) -> None:
         if self.proprio_learns_blind_only and self.visual_dropout == 0:
@@ -195,19 +191,6 @@ def evaluated_theta(cfg: NacConfig, state: NacState) -> Tensor:
     """The actor that ``pursuit evaluate`` tests: the moving average of θ with ``actor_average_half_life`` > 0
     (docs/controller.md, "An annealed actor step, an averaged actor"), else θ. (B, 2, n_params)."""
     return state.theta_average if cfg.actor_average_half_life > 0 else state.theta
-
-
-def distill_step(cfg: NacConfig, state: NacState, phi_v: Tensor, phi_p: Tensor, allowed: Tensor) -> NacState:
-    """θ ← θ + α_p κ ∇_θ Σ_i π_i log π_i^blind for the trials in ``allowed`` (B,) (``proprio_distill`` κ), on the
-    proprioceptive layers only: the blind policy learns the sighted one's choices (docs/controller.md,
-    "Self-supervised proprioception").
-
-    Args:
-        phi_v: (B, n_visual) normalised visual features (the sighted teacher's); phi_p: (B, n_proprio).
-    """
-    distill_grad = distillation_gradient(cfg.actor, state.theta, phi_v, phi_p)
-    scale = actor_step_now(cfg, state.n_updates).to(state.theta.dtype) * cfg.proprio_distill * allowed.to(state.theta.dtype)
-    return replace(state, theta=state.theta + scale[:, None, None] * distill_grad)
 
 
 def entropy_step(cfg: NacConfig, state: NacState, entropy_grad: Tensor, allowed: Tensor) -> NacState:

@@ -161,20 +161,6 @@ def entropy_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward) -> Tens
     return backprop_logits(cfg, theta, fwd, -fwd.probs * (log_p + h) / cfg.temperature)
 
 
-def distillation_gradient(cfg: ActorConfig, theta: Tensor, phi_v: Tensor, phi_p: Tensor) -> Tensor:
-    """∇_θ Σ_i π_i(s) log π_i^blind(s) on the proprioceptive layers only (B, 2, n_params, zero elsewhere): the pull
-    of the blind policy (φ_v := 0, as in the dark) towards the sighted one, whose probabilities are the fixed
-    target (docs/controller.md, "Self-supervised proprioception"). Cross-entropy's logit gradient is π − π^blind.
-
-    Args:
-        phi_v: (B, n_visual) the normalised visual features the sighted policy sees; phi_p: (B, n_proprio).
-    """
-    sighted = actor_forward(cfg, theta, phi_v, phi_p).probs
-    blind = actor_forward(cfg, theta, torch.zeros_like(phi_v), phi_p)
-    grad = backprop_logits(cfg, theta, blind, (sighted - blind.probs) / cfg.temperature)
-    return grad * ActorLayout.of(cfg).mask(PROPRIO_LAYERS).to(grad.device, grad.dtype)
-
-
 def backprop_logits(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, dz: Tensor) -> Tensor:
     """∇_θ of Σ_i dz_i·z_i for the logits z of Eq. 10, i.e. the chain rule from a logit gradient dz (B, 2, 11) to
     the flat parameters (B, 2, n_params) (explicit back-propagation, batched per trial and axis)."""

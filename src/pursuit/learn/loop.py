@@ -19,7 +19,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
-from pursuit.control.nac import NacConfig, NacState, distill_step, entropy_step, init_nac, nac_update
+from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
 from pursuit.control.policy import (
     PROPRIO_LAYERS,
     ActorLayout,
@@ -265,8 +265,6 @@ def learner_decide(
             if cfg.controller.entropy_bonus > 0:
                 grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
                 new_nac = entropy_step(cfg.controller, nac, grad, enc.valid)
-            if cfg.controller.proprio_distill > 0:  # the teacher sees φ_v even on blind steps
-                new_nac = distill_step(cfg.controller, new_nac, phi_v, phi_p, enc.valid)
         return LearnerState(learn_encoder(), new_nac, visual_norm, proprio_norm, features, psi,
                             torch.full_like(st.has_prev, act), st.policy_gens)
 
