@@ -19,7 +19,12 @@ SHORT = [
     "train.iterations=120", "train.eval_every_it=60", "train.resume_every_it=40", "train.log_every_it=20",
     "train.controller_start_it=20",
     "learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10",
+    # a 4 x 4 stage-2 lattice per scale (φ_v 32-d): these runs test the loop's plumbing, not what it learns, and
+    # the sizes cost a third of their time; PAPER_SIZE puts the paper's back (one end-to-end run keeps them)
+    "learner.encoder.stage2.n_nodes=16", "learner.encoder.sparse.n_atoms=16", "learner.controller.actor.n_visual=32",
 ]
+PAPER_SIZE = ("learner.encoder.stage2.n_nodes=256", "learner.encoder.sparse.n_atoms=256",
+              "learner.controller.actor.n_visual=512")
 
 
 def short_config(*extra) -> RunConfig:
@@ -41,7 +46,7 @@ def uninterrupted(tmp_path_factory):
     return get
 
 
-@pytest.mark.parametrize("extra", [(), ("learner.visual_norm.whiten_every=25",)], ids=["default", "whiten_often"])
+@pytest.mark.parametrize("extra", [PAPER_SIZE, ("learner.visual_norm.whiten_every=25",)], ids=["paper_size", "whiten_often"])
 def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterrupted, learner_diff, run_metrics):
     """Killed between checkpoints and resumed: the same metrics and final state, bit for bit (also with the whitener
     recomputed several times on either side of the kill)."""
@@ -179,3 +184,13 @@ def test_a_branch_names_what_is_wrong_and_leaves_no_folder(tmp_path, uninterrupt
         with pytest.raises((ConfigError, CheckpointError), match=message):
             train_trials([tmp_path / "b"], [cfg], progress=False, branch_from=[point])
         assert not (tmp_path / "b").exists()
+
+
+def test_an_actor_that_does_not_fit_the_encoders_features_is_refused_by_name():
+    """φ_v has 2 × stage-2 nodes entries (2 × atoms for sparse coding); an actor of another width is a config
+    error naming both settings, not a shape error deep in the first step."""
+    with pytest.raises(ConfigError, match=r"actor\.n_visual = 32, but the encoder gives 512 .*stage2\.n_nodes"):
+        short_config("learner.encoder.stage2.n_nodes=256")
+    with pytest.raises(ConfigError, match="gives 64 visual features"):
+        short_config('learner.encoder.architecture="sparse_coding"', "learner.encoder.sparse.n_atoms=32")
+    assert short_config(*PAPER_SIZE).learner.controller.actor.n_visual == 512

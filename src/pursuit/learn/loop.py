@@ -20,15 +20,7 @@ from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
 from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
-from pursuit.control.policy import (
-    PROPRIO_LAYERS,
-    ActorLayout,
-    actor_forward,
-    entropy,
-    entropy_gradient,
-    log_prob_gradient,
-    sample_actions,
-)
+from pursuit.control.policy import PROPRIO_LAYERS, ActorLayout, actor_forward, entropy, entropy_gradient, log_prob_gradient, sample_actions
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.pathway import (
@@ -86,6 +78,14 @@ class LearnerConfig(Validated):
     visual_norm: feat.NormConfig = field(default_factory=lambda: VISUAL_NORM)
     proprio_norm: feat.NormConfig = field(default_factory=feat.NormConfig)
     controller: NacConfig = field(default_factory=NacConfig)
+
+    def _check(self) -> None:
+        enc = self.encoder  # φ_v: both scales' stage-2 nodes (Eq. 5-6), or both scales' sparse-coding atoms
+        n_features = N_SCALES * (enc.sparse.n_atoms if enc.architecture == "sparse_coding" else enc.stage2.n_nodes)
+        if self.controller.actor.n_visual != n_features:
+            raise ConfigError(f"learner.controller.actor.n_visual = {self.controller.actor.n_visual}, but the encoder "
+                              f"gives {n_features} visual features (2 scales x learner.encoder.stage2.n_nodes, "
+                              "or x learner.encoder.sparse.n_atoms for sparse coding): set them to match")
 
 
 @dataclass
