@@ -101,7 +101,9 @@ def _tiny_learner(architecture: str):
     enc_cfg = pathway.EncoderConfig(architecture=architecture)
     enc_cfg = replace(enc_cfg, stage2=replace(enc_cfg.stage2, n_nodes=4))
     run_cfg = RunConfig()
-    run_cfg = replace(run_cfg, learner=replace(run_cfg.learner, encoder=enc_cfg))
+    actor = replace(run_cfg.learner.controller.actor, n_visual=8)  # 2 scales x 4 nodes
+    run_cfg = replace(run_cfg, learner=replace(run_cfg.learner, encoder=enc_cfg,
+                                               controller=replace(run_cfg.learner.controller, actor=actor)))
     gen = torch.Generator().manual_seed(3)
     s1 = gs.init_state(gs.GassomConfig(n_nodes=64, dim=100), 2, gen)  # random stage 1, x2 is 256-d
     enc = pathway.init_encoder(enc_cfg, gen, stage1_state=s1)
