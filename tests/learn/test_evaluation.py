@@ -170,7 +170,8 @@ def test_evaluate_command(tmp_path, capsys):
     out = json.loads((run / "evaluation.json").read_text())
     ck = out["checkpoints"]
     assert set(ck) == {"0", "40"}
-    for key in ("vision_proprio/sampled", "vision/greedy", "proprio/sampled", "still_eye"):
+    for key in ("vision_proprio/sampled", "vision/greedy", "proprio/sampled", "still_eye", "supervised/sampled",
+                "supervised_proprio/greedy", "distilled_proprio/sampled"):
         assert len(ck["40"][key]["per_trajectory"]) == 2 and np.isfinite(ck["40"][key]["mean"])
     # another draw of the sampled actions: the same trajectories, so greedy is unchanged and sampled is not
     assert main(["evaluate", str(run), "--trajectories", "2", "--length", "12", "--no-untrained", "--conditions",

@@ -1,6 +1,7 @@
 """The reachability references (oracle, supervised actor) and the closed-loop gain diagnostic."""
 
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,6 +16,7 @@ from pursuit.learn.references import (
     _batch_probs,
     fit_supervised_actor,
     oracle_actions,
+    policy_probs,
 )
 
 
@@ -55,3 +57,22 @@ def test_closed_loop_gain_recovers_slope_and_correlation():
         out = closed_loop_gain(moments, "pan")
         assert math.isclose(out["gain_pan"], slope, abs_tol=0.02)
         assert math.isclose(out["gain_corr_pan"], np.corrcoef(ideal, expected)[0, 1], abs_tol=1e-6)
+
+
+def test_the_distilled_actor_fits_probabilities_and_one_hot_ones_are_the_oracles_fit(one_thread):
+    """Soft targets that are the oracle's one-hot actions give the oracle fit; a blind actor fitted to a teacher
+    whose choices depend only on φ_p learns the teacher's probabilities (cross-entropy near the teacher's entropy)."""
+    gen = torch.Generator().manual_seed(1)
+    n, cfg = 300, ActorConfig(n_visual=6, n_proprio=4, n_hidden_visual=5, n_hidden_proprio=8)
+    phi_p = torch.randn(n, 4, generator=gen)
+    oracle = torch.randint(0, 11, (n, 2), generator=gen)
+    data = Recording(torch.zeros(n, 6), phi_p, oracle, torch.randn(n, 2, generator=gen))
+    scfg = SupervisedConfig(epochs=30)
+    hard, _ = fit_supervised_actor(cfg, data, scfg)
+    soft, _ = fit_supervised_actor(cfg, data, scfg, torch.nn.functional.one_hot(oracle, 11).float())
+    assert torch.allclose(hard, soft, atol=1e-6)
+    teacher_theta = 3 * init_actor(replace(cfg, output_init_scale=1.0), 1, torch.Generator().manual_seed(2))
+    teacher = policy_probs(cfg, teacher_theta, data)
+    _, fit = fit_supervised_actor(cfg, data, SupervisedConfig(epochs=600, lr=1e-2), teacher)
+    teacher_entropy = float(-(teacher * teacher.clamp_min(1e-12).log()).sum(-1).mean())
+    assert fit["cross_entropy"] - teacher_entropy < 0.05 and fit["accuracy"] > 0.8  # KL(teacher || fit) < 0.05 nats

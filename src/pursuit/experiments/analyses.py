@@ -87,7 +87,8 @@ def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, kee
         ref = reference_rmses(world, frozen, learner, protocol, cases, ("sampled", "greedy"))
         out.update(oracle=ref["oracle"]["per_trajectory"], supervised=ref["supervised/sampled"]["per_trajectory"],
                    supervised_greedy=ref["supervised/greedy"]["per_trajectory"], supervised_fit=ref["supervised_fit"],
-                   supervised_proprio=ref["supervised_proprio/sampled"]["per_trajectory"])
+                   supervised_proprio=ref["supervised_proprio/sampled"]["per_trajectory"],
+                   distilled_proprio=ref["distilled_proprio/sampled"]["per_trajectory"])
     if keep_traces:
         np.savez_compressed(analysis_dir(run_dir) / f"gaze_{it:07d}.npz", **traces)
         np.savez_compressed(analysis_dir(run_dir) / f"frames_{it:07d}.npz", **frames)

@@ -31,7 +31,7 @@ from pursuit.learn.loop import (
     learner_step,
     observation_tensors,
 )
-from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, record, with_actor
+from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, policy_probs, record, with_actor
 from pursuit.rng import derived_seed, numpy_stream, torch_stream
 from pursuit.senses.proprio import read_arm_as_parked
 from pursuit.world.scene import World
@@ -186,7 +186,8 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
                      modes: tuple[str, ...] = ("sampled", "greedy"), progress=None, references: bool = False,
                      conditions: tuple[str, ...] = CONDITIONS) -> dict:
     """RMSE per condition and action-selection mode, mean and per trajectory; with ``references`` also the oracle
-    and the supervised actors (V+P, and proprioception alone; both modes) on the same trajectories
+    and the supervised actors (V+P, and proprioception alone) and the distilled one (proprioception alone), in
+    every mode, on the same trajectories
     (:mod:`pursuit.learn.references`)."""
     frozen = frozen_learner_config(cfg)
     learner = learner if ecfg.online_actor else evaluated_learner(cfg, learner)
@@ -204,7 +205,8 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
 
 def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, ecfg: EvalConfig, cases: list,
                     modes: tuple[str, ...], progress=None, scfg: SupervisedConfig | None = None) -> dict:
-    """The oracle's RMSE and the supervised actor's (fitted on trajectories of its own seed) on ``cases``. By default
+    """The oracle's RMSE and the supervised and distilled actors' (fitted on trajectories of its own seed) on
+    ``cases`` (:mod:`pursuit.learn.references`). By default
     the supervised actor's data are min(6, n) trajectories as long as the test's (6 × 1,000 for the paper's)."""
     scfg = scfg or SupervisedConfig(n_trajectories=min(6, ecfg.n_trajectories), length_it=ecfg.length_it)
     out = {"oracle": _summary([run_case(world, frozen, learner, c, "vision_proprio", False, 0, oracle=True)["rmse"]
@@ -214,10 +216,14 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
     train_cases = test_cases(replace(ecfg, n_trajectories=scfg.n_trajectories, length_it=scfg.length_it,
                                      test_seed=scfg.seed), world)
     data = record(world, frozen, learner, train_cases, scfg.explore, scfg.seed)
-    # the same fit on the same samples with φ̃_v := 0 is the limit of proprioception alone for this actor
+    # the same fit on the same samples with φ̃_v := 0 is the limit of proprioception alone for this actor; fitted to
+    # the tested actor's sighted probabilities instead, what a dark policy could learn from the robot's own behaviour
     blind = replace(data, phi_v=torch.zeros_like(data.phi_v))
-    for name, samples, condition in (("supervised", data, "vision_proprio"), ("supervised_proprio", blind, "proprio")):
-        theta, out[f"{name}_fit"] = fit_supervised_actor(frozen.controller.actor, samples, scfg)
+    sighted = policy_probs(frozen.controller.actor, learner.nac.theta, data)
+    for name, samples, condition, soft in (("supervised", data, "vision_proprio", None),
+                                           ("supervised_proprio", blind, "proprio", None),
+                                           ("distilled_proprio", blind, "proprio", sighted)):
+        theta, out[f"{name}_fit"] = fit_supervised_actor(frozen.controller.actor, samples, scfg, soft)
         supervised = with_actor(learner, theta)
         for mode in modes:
             out[f"{name}/{mode}"] = _tracked(world, frozen, supervised, cases, condition, mode, ecfg, progress,

@@ -7,6 +7,9 @@
   the oracle's action on recorded closed-loop data. It is the limit of what this representation and this actor
   can do; the gap between it and the RL actor is the controller's, the gap between it and the oracle the
   features'.
+* **distilled actor, proprioception alone**: the same network with φ̃_v := 0 fitted on the same samples to the
+  tested actor's own sighted probabilities instead of the oracle's action. It needs no ground truth: it is what a
+  policy for the dark with parameters of its own could learn from the robot's sighted behaviour.
 
 The supervised actor's data come from trajectories drawn from their own seed (never the test set's), driven by
 the oracle with a fraction ``explore`` of uniformly random actions, so that the data hold the states a lagging
@@ -83,8 +86,10 @@ def record(world, cfg: LearnerConfig, learner: LearnerState, cases, explore: flo
     return Recording(*(torch.stack(rows[k]) for k in ("phi_v", "phi_p", "oracle", "ideal", "reward")))
 
 
-def fit_supervised_actor(cfg: ActorConfig, data: Recording, scfg: SupervisedConfig) -> tuple[Tensor, dict]:
-    """Fit the Eq. 10 actor of both axes by cross-entropy to the oracle's actions (full-batch Adam).
+def fit_supervised_actor(cfg: ActorConfig, data: Recording, scfg: SupervisedConfig,
+                         soft_target: Tensor | None = None) -> tuple[Tensor, dict]:
+    """Fit the Eq. 10 actor of both axes by cross-entropy to the oracle's actions, or with ``soft_target``
+    (N, 2, 11) to those probabilities (the distilled actor), by full-batch Adam.
 
     Returns:
         theta (1, 2, n_params) and a summary: training cross-entropy, accuracy, and the gain (slope of the expected
@@ -96,7 +101,8 @@ def fit_supervised_actor(cfg: ActorConfig, data: Recording, scfg: SupervisedConf
     for _ in range(scfg.epochs):
         opt.zero_grad()
         probs = _batch_probs(cfg, theta, data)
-        loss = -probs.clamp_min(1e-12).log().gather(-1, target[..., None]).mean()
+        log_p = probs.clamp_min(1e-12).log()
+        loss = -(log_p.gather(-1, target[..., None]).mean() if soft_target is None else (soft_target * log_p).sum(-1).mean())
         loss.backward()
         opt.step()
     with torch.no_grad():
@@ -104,9 +110,16 @@ def fit_supervised_actor(cfg: ActorConfig, data: Recording, scfg: SupervisedConf
         expected = (probs.double() * torch.from_numpy(ACCELERATIONS)).sum(-1)
         ideal = data.ideal.double()
         gain = [float(np.polyfit(ideal[:, k].numpy(), expected[:, k].numpy(), 1)[0]) for k in range(2)]
-        summary = {"cross_entropy": float(loss), "accuracy": float((probs.argmax(-1) == target).double().mean()),
+        chosen = target if soft_target is None else soft_target.argmax(-1)
+        summary = {"cross_entropy": float(loss), "accuracy": float((probs.argmax(-1) == chosen).double().mean()),
                    "gain_pan": gain[0], "gain_tilt": gain[1], "n_samples": len(target)}
     return theta.detach(), summary
+
+
+def policy_probs(cfg: ActorConfig, theta: Tensor, data: Recording) -> Tensor:
+    """The actor ``theta`` (1, 2, n_params)'s probabilities on the recorded samples, (N, 2, 11), no gradient."""
+    with torch.no_grad():
+        return _batch_probs(cfg, theta, data)
 
 
 def _batch_probs(cfg: ActorConfig, theta: Tensor, data: Recording) -> Tensor:

@@ -162,6 +162,7 @@ def fig_curves(runs: list[RunArtifacts], out_dir: Path) -> Figure:
         ax.axhline(still[0], color="0.5", ls="--", lw=1, label="eye held still")
         for key, label, style in (("supervised", "supervised actor (same features)", ":"),
                                   ("supervised_proprio", "supervised actor, proprioception alone", (0, (1, 3))),
+                                  ("distilled_proprio", "distilled from the actor, proprioception alone", (0, (3, 1, 1, 1))),
                                   ("oracle", "oracle", "-.")):
             if all(key in t for t in last):  # reachability references, at the final checkpoint
                 ref = mean_sem(np.concatenate([t[key][:n_same] for t in last]))
