@@ -205,9 +205,9 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
 
 def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, ecfg: EvalConfig, cases: list,
                     modes: tuple[str, ...], progress=None, scfg: SupervisedConfig | None = None) -> dict:
-    """The oracle's RMSE and the supervised and distilled actors' (fitted on trajectories of its own seed) on
-    ``cases`` (:mod:`pursuit.learn.references`). By default
-    the supervised actor's data are min(6, n) trajectories as long as the test's (6 × 1,000 for the paper's)."""
+    """The oracle's RMSE and the supervised and distilled actors' (fitted on trajectories of their own seed) on
+    ``cases`` (:mod:`pursuit.learn.references`). By default their data are min(6, n) trajectories as long as the
+    test's (6 × 1,000 for the paper's)."""
     scfg = scfg or SupervisedConfig(n_trajectories=min(6, ecfg.n_trajectories), length_it=ecfg.length_it)
     out = {"oracle": _summary([run_case(world, frozen, learner, c, "vision_proprio", False, 0, oracle=True)["rmse"]
                                for c in cases])}
