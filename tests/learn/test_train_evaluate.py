@@ -20,11 +20,14 @@ SHORT = [
     "train.controller_start_it=20",
     "learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10",
     # a 4 x 4 stage-2 lattice per scale (φ_v 32-d): these runs test the loop's plumbing, not what it learns, and
-    # the sizes cost a third of their time; PAPER_SIZE puts the paper's back (one end-to-end run keeps them)
+    # the paper's sizes made this file and test_run_safety.py 3.3 x slower (docs/speed.md, "A tiny learner");
+    # PAPER_SIZE puts the paper's back (one end-to-end run keeps them)
     "learner.encoder.stage2.n_nodes=16", "learner.encoder.sparse.n_atoms=16", "learner.controller.actor.n_visual=32",
 ]
-PAPER_SIZE = ("learner.encoder.stage2.n_nodes=256", "learner.encoder.sparse.n_atoms=256",
-              "learner.controller.actor.n_visual=512")
+_PAPER = RunConfig().learner  # the defaults are the paper's sizes
+PAPER_SIZE = (f"learner.encoder.stage2.n_nodes={_PAPER.encoder.stage2.n_nodes}",
+              f"learner.encoder.sparse.n_atoms={_PAPER.encoder.sparse.n_atoms}",
+              f"learner.controller.actor.n_visual={_PAPER.controller.actor.n_visual}")
 
 
 def short_config(*extra) -> RunConfig:
