@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from pursuit.control.policy import ActorConfig, actor_forward, init_actor
-from pursuit.learn.loop import GAIN_MOMENTS, closed_loop_gain
+from pursuit.learn.metrics import GAIN_MOMENTS, closed_loop_gain
 from pursuit.learn.references import (
     ACCELERATIONS,
     Recording,

@@ -27,10 +27,10 @@ from pursuit.learn.loop import (
     ACCELERATIONS,
     LearnerConfig,
     LearnerState,
-    closed_loop_gain,
     learner_step,
     observation_tensors,
 )
+from pursuit.learn.metrics import closed_loop_gain
 from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, policy_probs, record, with_actor
 from pursuit.rng import derived_seed, numpy_stream, torch_stream
 from pursuit.senses.proprio import read_arm_as_parked
@@ -129,7 +129,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
 def controller_summary(rows: list[dict]) -> dict[str, float]:
     """Closed-loop gain and correlation per axis over the traces of :func:`run_case` (pooled over trajectories):
     the slope of the policy's expected acceleration on the ideal one, as training logs it
-    (:func:`pursuit.learn.loop.closed_loop_gain`), and the mean logit SD of each pathway (``logit_sd_visual``,
+    (:func:`pursuit.learn.metrics.closed_loop_gain`), and the mean logit SD of each pathway (``logit_sd_visual``,
     ``logit_sd_proprio``); empty when no learner acted.
 
     Beside it, the split of the expected acceleration into feedback and feedforward (``gain_feedback_<axis>``,

@@ -70,3 +70,36 @@ class MetricsSink:
             return
         with self.csv.open("a", newline="") as fh:
             csv.DictWriter(fh, fieldnames=self._fields).writerow(row)
+
+
+def window_row(means: dict[str, float], iteration: int, session_type: int, seconds: float) -> dict[str, float]:
+    """One metrics row: window means plus derived RMSEs."""
+    row = {"iteration": iteration, "session_type": session_type, "it_per_s": seconds, **means}
+    if "slip_sq" in means:
+        row["rmse"] = math.sqrt(means.pop("slip_sq"))
+        row.pop("slip_sq", None)
+    if "target_speed_sq" in means:
+        row["rmse_still_eye"] = math.sqrt(means.pop("target_speed_sq"))
+        row.pop("target_speed_sq", None)
+    for name in ("pan", "tilt"):
+        if f"_m_cross_{name}" in means:
+            row.update(closed_loop_gain({k: row.pop(f"_m_{k}_{name}") for k in GAIN_MOMENTS}, name))
+    return row
+
+
+GAIN_MOMENTS = ("ideal", "expected", "ideal_sq", "expected_sq", "cross")
+
+
+def closed_loop_gain(m: dict[str, float], axis: str) -> dict[str, float]:
+    """Slope and correlation of the policy's expected acceleration on the ideal one (the slip just seen of what the
+    gaze falls on) over a window, from its moments: 1 is pursuit, 0 an eye that ignores the slip
+    (docs/controller.md, "Diagnostics")."""
+    var_ideal = m["ideal_sq"] - m["ideal"] ** 2
+    var_expected = m["expected_sq"] - m["expected"] ** 2
+    cov = m["cross"] - m["ideal"] * m["expected"]
+    out = {}  # undefined (a still eye, a policy that ignores its input) is left out, never written as NaN
+    if var_ideal > 1e-12:
+        out[f"gain_{axis}"] = cov / var_ideal
+    if var_ideal * var_expected > 1e-24:
+        out[f"gain_corr_{axis}"] = cov / math.sqrt(var_ideal * var_expected)
+    return out

@@ -33,9 +33,8 @@ from pursuit.learn.loop import (
     step_metrics,
     to_device,
     window_diagnostics,
-    window_row,
 )
-from pursuit.learn.metrics import MetricsSink, MetricWindow
+from pursuit.learn.metrics import MetricsSink, MetricWindow, window_row
 from pursuit.learn.run import (
     RESUME_FILE,
     branch_summary,
