@@ -36,7 +36,7 @@ def test_errors_name_the_problem(tmp_path):
 
 def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the_same_learner(tmp_path):
     """learn/migrate.py: the old layouts (one step counter for all scales, one reset flag per env, statistics and
-    policy stream without a trial axis, no E[δ²], no moving average of θ) are brought to version 3 on reading;
+    policy stream without a trial axis, no E[δ²], no moving average of θ, no dark policy) are brought to version 4 on reading;
     nothing else changes."""
     from pursuit.learn.checkpoint import FORMAT
     from pursuit.learn.loop import init_learner, learner_step
@@ -50,7 +50,7 @@ def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the
     for _ in range(3):  # counters and statistics past their initial values
         _, st = learner_step(lcfg, st, windows, torch.randn(1, 16, generator=st.policy_gens[0]), torch.tensor([False]))
     new = learner_state_dict(st)
-    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k not in ("td_sq_ema", "theta_average")},
+    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k not in ("td_sq_ema", "theta_average", "dark_theta")},
            "policy_gen": new["policy_gen"][0]}
     for name in ("visual_norm", "proprio_norm"):
         old[name] = {**new[name], "mean": new[name]["mean"][0], "var": new[name]["var"][0], "count": new[name]["count"][0]}
@@ -62,11 +62,13 @@ def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the
     torch.save({"format": FORMAT, "version": 1, "kind": "evaluation", "architecture": "predictive", "learner": old}, path)
 
     data = load_checkpoint(path, kind="evaluation")
-    assert data["version"] == 3
+    assert data["version"] == 4
     loaded = learner_state_dict(load_learner_state(data["learner"]))
     assert not loaded["nac"]["td_sq_ema"].any()  # E[δ²] starts at 0, as in a new run
     assert torch.equal(loaded["nac"]["theta_average"], loaded["nac"]["theta"])  # the average starts at θ
-    loaded["nac"]["td_sq_ema"], loaded["nac"]["theta_average"] = new["nac"]["td_sq_ema"], new["nac"]["theta_average"]
+    assert torch.equal(loaded["nac"]["dark_theta"], loaded["nac"]["theta"])  # so does the dark policy
+    for name in ("td_sq_ema", "theta_average", "dark_theta"):
+        loaded["nac"][name] = new["nac"][name]
 
     def flat(d, prefix=""):
         for k, v in d.items():
@@ -85,7 +87,7 @@ def test_a_checkpoint_of_a_newer_format_is_refused_naming_the_versions(tmp_path)
 
     path = tmp_path / "v9.pt"
     torch.save({"format": FORMAT, "version": 9, "kind": "resume"}, path)
-    with pytest.raises(CheckpointError, match="format version 9; this pursuit reads versions 1 to 3"):
+    with pytest.raises(CheckpointError, match="format version 9; this pursuit reads versions 1 to 4"):
         load_checkpoint(path, kind="resume")
 
 
@@ -102,5 +104,23 @@ def test_a_version_2_checkpoint_gets_the_average_of_theta_at_theta(tmp_path):
     torch.save({"format": FORMAT, "version": 2, "kind": "resume", "architecture": "predictive", "learner": old},
                tmp_path / "v2.pt")
     data = load_checkpoint(tmp_path / "v2.pt", kind="resume")
-    assert data["version"] == 3
+    assert data["version"] == 4
     assert torch.equal(data["learner"]["nac"]["theta_average"], new["nac"]["theta"])
+
+
+def test_a_version_3_checkpoint_gets_the_dark_policy_at_theta(tmp_path):
+    from pursuit.learn.checkpoint import FORMAT
+    from pursuit.learn.loop import init_learner
+    from pursuit.learn.run import learner_state_dict
+
+    from .test_train_evaluate import short_config
+
+    new = learner_state_dict(init_learner(short_config().learner, 0))
+    new["nac"]["theta"] = new["nac"]["theta"] + 1.0  # θ has moved away from where a new dark policy would start
+    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k != "dark_theta"}}
+    torch.save({"format": FORMAT, "version": 3, "kind": "evaluation", "architecture": "predictive", "learner": old},
+               tmp_path / "v3.pt")
+    data = load_checkpoint(tmp_path / "v3.pt", kind="evaluation")
+    assert data["version"] == 4
+    assert torch.equal(data["learner"]["nac"]["dark_theta"], new["nac"]["theta"])
+    assert torch.equal(data["learner"]["nac"]["theta_average"], new["nac"]["theta_average"])

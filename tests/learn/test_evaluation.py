@@ -294,3 +294,40 @@ def test_arm_dropout_reads_the_arm_as_parked_on_that_share_of_training_steps(tmp
     assert torch.equal(given[~parked], raw[~parked])
     share = float(parked[moving].float().mean())
     assert share == pytest.approx(rate, abs=0.15) and (share in (0.0, 1.0)) == (rate in (0.0, 1.0))
+
+
+def test_the_policy_for_the_dark_learns_beside_the_actor_and_acts_only_in_the_dark(monkeypatch):
+    """With ``dark_policy_step`` > 0 training is exactly as without it (the dark policy never acts, draws nothing)
+    except that θ_D moves; the proprioception-only test acts with θ_D, the sighted test with θ; off, θ_D stays."""
+    from dataclasses import replace
+
+    import pursuit.learn.loop as loop
+    from pursuit.control.dark import dark_forward
+
+    real = loop.feat.normalise  # past the warm-up, where φ̃_v is 0 and the teacher equals the dark policy
+    monkeypatch.setattr(loop.feat, "normalise", lambda vcfg, norm, phi_v: real(vcfg, norm, phi_v) + phi_v / 10)
+    lcfg = short_config().learner
+    dark_cfg = replace(lcfg, controller=replace(lcfg.controller, dark_policy_step=0.05))
+    windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(1))
+
+    def train_steps(cfg):
+        st, gen = init_learner(cfg, 0), torch.Generator().manual_seed(2)
+        for _ in range(4):
+            decision, st = learner_step(cfg, st, windows, torch.randn(1, 16, generator=gen), torch.tensor([False]))
+        return decision, st
+
+    (plain_decision, plain), (dark_decision, dark) = train_steps(lcfg), train_steps(dark_cfg)
+    assert np.array_equal(plain_decision.actions, dark_decision.actions)
+    for name in ("theta", "advantage", "critic", "theta_average"):
+        assert torch.equal(getattr(plain.nac, name), getattr(dark.nac, name)), name
+    assert torch.equal(plain.nac.dark_theta, init_learner(lcfg, 0).nac.dark_theta)
+    assert not torch.equal(dark.nac.dark_theta, plain.nac.dark_theta)
+    assert float(dark_decision.diagnostics["dark_kl"][0]) >= 0
+
+    proprio = torch.randn(1, 16, generator=torch.Generator().manual_seed(3))
+    blind, after = learner_step(dark_cfg, dark, windows, proprio, torch.tensor([False]), learn=False, visual_off=True)
+    phi_p = after.features_prev[:, lcfg.controller.actor.n_visual:]
+    torch.testing.assert_close(blind.probs, dark_forward(dark_cfg.controller, dark.nac, phi_p).probs)
+    sighted, _ = learner_step(dark_cfg, dark, windows, proprio, torch.tensor([False]), learn=False)
+    same, _ = learner_step(lcfg, dark, windows, proprio, torch.tensor([False]), learn=False)
+    assert torch.equal(sighted.probs, same.probs)

@@ -63,6 +63,10 @@ class NacConfig(Validated):
     proprio_learns_blind_only: bool = param(False, doc="the proprioceptive pathway (W3, b3, W4, b4, W5) learns only "
                                             "from blind steps (visual_dropout), so it is trained as the whole "
                                             "controller and the visual pathway as its complement; false is the paper's")
+    dark_policy_step: float = param(0.0, low=0.0, doc="distil a policy for the dark with parameters of its own (Eq. 10 "
+                                    "with phi_v := 0) from the sighted actor by SGD at this step, and test "
+                                    "proprioception alone with it (control/dark.py); 0: the paper's, Eq. 10's one set "
+                                    "of parameters acts in the dark")
 
     def _check(self) -> None:
         if self.proprio_learns_blind_only and self.visual_dropout == 0:
@@ -83,6 +87,7 @@ class NacState:
     n_updates: Tensor  # (B,) int64
     td_sq_ema: Tensor  # (B,) E[δ²] for ``td_normalise``
     theta_average: Tensor  # (B, 2, n_params) the moving average of θ (``actor_average_half_life``); θ when off
+    dark_theta: Tensor  # (B, 2, n_params) the policy for the dark (``dark_policy_step``); its initial θ when off
 
 
 def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") -> NacState:
@@ -100,6 +105,7 @@ def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") 
         n_updates=torch.zeros(n_trials, dtype=torch.int64, device=device),
         td_sq_ema=zeros.clone(),
         theta_average=theta.clone(),
+        dark_theta=theta.clone(),
     )
 
 
@@ -181,6 +187,7 @@ def nac_update(
         n_updates=n + keep.to(n.dtype),
         td_sq_ema=torch.where(keep, td_sq, state.td_sq_ema),
         theta_average=torch.where(keep[:, None, None], theta_average, state.theta_average),
+        dark_theta=state.dark_theta,
     )
     residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),

@@ -18,7 +18,8 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
-from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
+from pursuit.control.dark import dark_forward, distil_step, distillation_kl
+from pursuit.control.nac import NacConfig, NacState, entropy_step, evaluated_theta, init_nac, nac_update
 from pursuit.control.policy import PROPRIO_LAYERS, ActorLayout, actor_forward, entropy, entropy_gradient, log_prob_gradient, sample_actions
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
@@ -213,7 +214,8 @@ def learner_step(
         learn: update encoder statistics and the controller (False at test time: statistics frozen).
         act: choose actions with the policy (False: the eye is held still with the no-op action).
         greedy: most probable action instead of a sample.
-        visual_off: replace the normalised φ_v by 0, its expected value ("proprioception only", docs/model.md §9.1).
+        visual_off: replace the normalised φ_v by 0, its expected value ("proprioception only", docs/model.md §9.1);
+            with ``controller.dark_policy_step`` > 0 the policy for the dark acts instead of θ (control/dark.py).
     """
     decision, finish = learner_decide(cfg, st, windows, proprio, reset, learn, act, greedy, visual_off)
     return decision, finish()
@@ -243,7 +245,8 @@ def learner_decide(
     if learn and bool(allowed.any()):
         nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed)
     actor_phi_v, blind = _actor_visual_input(cfg, st, phi_v, learn and act)
-    fwd = actor_forward(cfg.controller.actor, nac.theta, actor_phi_v, phi_p)
+    dark = cfg.controller.dark_policy_step > 0  # a policy for the dark of its own (control/dark.py)
+    fwd = actor_forward(cfg.controller.actor, nac.dark_theta if dark and visual_off else nac.theta, actor_phi_v, phi_p)
     if act:  # each trial draws from its own (CPU) stream, so a trial's actions do not depend on the others
         probs = fwd.probs.cpu()
         actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
@@ -254,6 +257,10 @@ def learner_decide(
         "logit_sd_proprio": fwd.logits_proprio.std(-1).mean(-1),
         "phi_v_z_rms": phi_v.square().mean(-1).sqrt(),
     }
+    if dark and learn and act:  # the teacher is the tested actor on the real φ̃_v, also on the blind steps
+        teacher = actor_forward(cfg.controller.actor, evaluated_theta(cfg.controller, nac), phi_v, phi_p).probs
+        dark_fwd = dark_forward(cfg.controller, nac, phi_p)
+        controller_diag["dark_kl"] = distillation_kl(teacher, dark_fwd.probs)
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
                         {**enc.diagnostics, **diag, **controller_diag})
 
@@ -264,6 +271,8 @@ def learner_decide(
             if cfg.controller.entropy_bonus > 0:
                 grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
                 new_nac = entropy_step(cfg.controller, nac, grad, enc.valid)
+            if dark:
+                new_nac = distil_step(cfg.controller, new_nac, dark_fwd, teacher, enc.valid)
         return LearnerState(learn_encoder(), new_nac, visual_norm, proprio_norm, features, psi,
                             torch.full_like(st.has_prev, act), st.policy_gens)
 

@@ -1,4 +1,8 @@
-"""Learn layer, checkpoint migration: older checkpoints' learners brought to today's layout (version 3), in one place.
+"""Learn layer, checkpoint migration: older checkpoints' learners brought to today's layout (version 4), in one place.
+
+Version 4 adds the policy for the dark (``NacState.dark_theta``, control/dark.py); :func:`migrate_v3` starts it at
+the checkpoint's θ, so an older run branched with ``dark_policy_step`` > 0 distils it from there, starting from the
+dark policy that Eq. 10 had.
 
 Version 3 adds the moving average of the actor's weights (``NacState.theta_average``); :func:`migrate_v2` starts it
 at the checkpoint's θ, so an older run resumed or branched with ``actor_average_half_life`` > 0 averages from there.
@@ -6,8 +10,8 @@ at the checkpoint's θ, so an older run resumed or branched with ``actor_average
 Version 1 was written while the learner's layout still changed: files from before the trial axis hold one step
 counter for all scales, one stage-2 reset flag per env, normaliser statistics and a policy stream without a trial
 axis; files from before ``td_normalise`` lack E[δ²]. Version-1 files written later already have the version-2
-layout, and this leaves them as they are. Version 1 is brought to 2, then 2 to 3, and version 3 is required of
-every file after that, so the learner's loaders (:func:`pursuit.learn.run.load_learner_state`,
+layout, and this leaves them as they are. Version 1 is brought to 2, then 2 to 3 and 3 to 4, and version 4 is
+required of every file after that, so the learner's loaders (:func:`pursuit.learn.run.load_learner_state`,
 :func:`pursuit.encoder.pathway.load_state`) hold no special cases. (:func:`pursuit.encoder.gassom.load_state` still
 fills in what a shipped stage-1 bases file leaves out, a per-scale step counter and the transition statistics: that
 is the bases file's format, not an old checkpoint's.)
@@ -19,6 +23,15 @@ from typing import Any
 
 import torch
 from torch import Tensor
+
+
+def migrate_v3(data: dict[str, Any]) -> dict[str, Any]:
+    """A version-3 checkpoint as version 4: the policy for the dark (``dark_policy_step``) starts at θ."""
+    out = {**data, "version": 4}
+    if "learner" in data:
+        nac = data["learner"]["nac"]
+        out["learner"] = {**data["learner"], "nac": {**nac, "dark_theta": nac["theta"].clone()}}
+    return out
 
 
 def migrate_v2(data: dict[str, Any]) -> dict[str, Any]:
