@@ -23,11 +23,13 @@ def test_reward_vs_slip_bins_by_magnitude():
 
 
 def test_diagnose_windows_only(tmp_path):
-    rows = [{"iteration": 500 * (i + 1), "session_type": 1, "rmse": 0.5, "gain_pan": 0.1 * i} for i in range(4)]
+    rows = [{"iteration": 500 * (i + 1), "session_type": 1, "rmse": 0.5, "gain_pan": 0.1 * i, "dark_kl": 1.0 / (i + 1)}
+            for i in range(4)]
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     out = diagnose(tmp_path, features=False)
     assert [w["gain_pan"] for w in out["windows"]] == [0.0, 0.1, 0.2, 0.30000000000000004]
     assert np.isnan(out["windows"][0]["logit_sd_visual"])  # a column the run did not log
+    assert out["windows"][1]["dark_kl"] == 0.5  # the policy for the dark's KL from the sighted one, plotted
     assert (tmp_path / "diagnostics.png").stat().st_size > 0 and "2000" in format_report(out)
 
 

@@ -20,7 +20,7 @@ from pursuit.learn.metrics import MetricsSink
 
 WINDOW_KEYS = ("rmse", "rmse_still_eye", "gain_pan", "gain_tilt", "gain_corr_pan", "gain_corr_tilt", "entropy_pan",
                "entropy_tilt", "pmax", "logit_sd_visual", "logit_sd_proprio", "td_error_sq", "advantage_residual_sq",
-               "phi_v_z_rms", "at_velocity_limit")
+               "phi_v_z_rms", "at_velocity_limit", "dark_kl")
 
 
 def window_table(run_dir: str | Path) -> list[dict]:
@@ -94,6 +94,8 @@ def plot_windows(rows: list[dict], path: Path) -> Path:
     ax[2].plot(it, col["entropy_pan"], label="entropy pan")
     ax[2].plot(it, col["entropy_tilt"], label="entropy tilt")
     ax[2].plot(it, col["pmax"], label="top-action probability")
+    if np.isfinite(col["dark_kl"]).any():  # controller.dark_policy_step > 0
+        ax[2].plot(it, col["dark_kl"], label="dark policy's KL from the sighted")
     ax[2].set(title="policy (ln 11 = 2.40 nats)")
     ax[3].semilogy(it, col["logit_sd_visual"], label="visual pathway")
     ax[3].semilogy(it, col["logit_sd_proprio"], label="proprioceptive pathway")
