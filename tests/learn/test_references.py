@@ -5,6 +5,7 @@ from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 import torch
 
 from pursuit.control.policy import ActorConfig, actor_forward, init_actor
@@ -76,3 +77,19 @@ def test_the_distilled_actor_fits_probabilities_and_one_hot_ones_are_the_oracles
     _, fit = fit_supervised_actor(cfg, data, SupervisedConfig(epochs=600, lr=1e-2), teacher)
     teacher_entropy = float(-(teacher * teacher.clamp_min(1e-12).log()).sum(-1).mean())
     assert fit["cross_entropy"] - teacher_entropy < 0.05 and fit["accuracy"] > 0.8  # KL(teacher || fit) < 0.05 nats
+
+
+def test_the_reference_fit_follows_the_protocol_and_takes_the_study_s_epochs():
+    """By default the references record min(6, n) trajectories as long as the test's; a study may set the fit's
+    passes of Adam (the smoke preset's 20), and a bad value is refused naming the setting."""
+    from pursuit.config import ConfigError
+    from pursuit.experiments.study import study_config
+    from pursuit.learn.evaluate import EvalConfig, reference_fit_config
+
+    paper = reference_fit_config(EvalConfig())
+    assert (paper.n_trajectories, paper.length_it, paper.epochs) == (6, 1000, 200)
+    smoke = study_config("smoke")
+    fit = reference_fit_config(smoke.final, smoke.reference_epochs)
+    assert (fit.n_trajectories, fit.length_it, fit.epochs) == (2, 20, 20)
+    with pytest.raises(ConfigError, match="reference_epochs"):
+        study_config("smoke", ["reference_epochs=0"])

@@ -22,6 +22,7 @@ from pursuit.learn.evaluate import (
     TestCase,
     evaluated_learner,
     frozen_learner_config,
+    reference_fit_config,
     reference_rmses,
     run_case,
     still_eye_rmse,
@@ -60,11 +61,12 @@ def _write_json(path: Path, payload: dict) -> None:
 
 # ------------------------------------------------------------------------------------ tracking RMSE
 def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, keep_traces: bool,
-                      greedy_too: bool = False, references: bool = False) -> dict:
+                      greedy_too: bool = False, references: bool = False, reference_epochs: int | None = None) -> dict:
     """RMSE per condition and trajectory of one checkpoint (sampled actions, as in training); with
     ``keep_traces`` also the gaze-on-palm points (Fig. 10) in ``RUN/analysis/gaze_<it>.npz`` and the fine fovea
     along the first trajectory (the tracking video) in ``frames_<it>.npz``; with ``references`` also the oracle's
-    and the supervised actor's RMSE (:func:`pursuit.learn.evaluate.reference_rmses`)."""
+    and the supervised actor's RMSE (:func:`pursuit.learn.evaluate.reference_rmses`, its actors fitted with
+    ``reference_epochs`` passes, None: the default)."""
     cfg, learner, it = load_run_checkpoint(run_dir, iteration)
     frozen = frozen_learner_config(cfg.learner)
     cases = test_cases(protocol, world)
@@ -84,7 +86,8 @@ def evaluate_tracking(world: World, run_dir: Path, iteration: int, protocol, kee
         out["vision_proprio_greedy"] = [run_case(world, frozen, learner, c, "vision_proprio", True, 0)["rmse"]
                                         for c in cases]
     if references:  # what is reachable on these trajectories (Fig. 6's reference lines)
-        ref = reference_rmses(world, frozen, learner, protocol, cases, ("sampled", "greedy"))
+        ref = reference_rmses(world, frozen, learner, protocol, cases, ("sampled", "greedy"),
+                              scfg=reference_fit_config(protocol, reference_epochs))
         out.update(oracle=ref["oracle"]["per_trajectory"], supervised=ref["supervised/sampled"]["per_trajectory"],
                    supervised_greedy=ref["supervised/greedy"]["per_trajectory"], supervised_fit=ref["supervised_fit"],
                    supervised_proprio=ref["supervised_proprio/sampled"]["per_trajectory"],
@@ -115,7 +118,8 @@ def analyse_run(run_dir: Path, study: StudyConfig, on_stage: Callable[[str], Non
                 protocol = study.final if what == final_it else study.curve
                 final = what == final_it
                 result = evaluate_tracking(world, run_dir, what, protocol, keep_traces=final,
-                                           greedy_too=final and study.final_greedy, references=final)
+                                           greedy_too=final and study.final_greedy, references=final,
+                                           reference_epochs=study.reference_epochs)
             else:
                 result = EXTRA_ANALYSES[what](world, run_dir, study)
             if result is None:  # the analysis does not apply to this architecture

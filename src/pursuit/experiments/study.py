@@ -67,6 +67,8 @@ class StudyConfig(Validated):
     final: EvalConfig = field(default_factory=EvalConfig)
     final_greedy: bool = param(True, doc="also track the final test set with V+P and the most probable action "
                                "(separates the learned policy from its exploration noise)")
+    reference_epochs: int = param(200, low=1, doc="passes of Adam that fit the final test's supervised and distilled "
+                                  "actors (learn/references.py)")
     frequency: FrequencyConfig = field(default_factory=FrequencyConfig)
     appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
     prediction: PredictionAccuracyConfig = field(default_factory=PredictionAccuracyConfig)
@@ -92,7 +94,7 @@ SCALES: dict[str, list[str]] = {
         "trials=1", "iterations=60", "eval_every_it=30",
         'run_overrides=["train.controller_start_it=20", "train.log_every_it=10", "train.resume_every_it=30", '
         '"learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10"]',
-        "curve.n_trajectories=1", "curve.length_it=15", "final.n_trajectories=2", "final.length_it=20",
+        "curve.n_trajectories=1", "curve.length_it=15", "final.n_trajectories=2", "final.length_it=20", "reference_epochs=20",
         "frequency.frequencies_hz=[2.0]", "frequency.cycles=2", "appearance.n_trajectories=1",
         "prediction.iterations=20", "prediction.gabor_nodes=8",
         "gratings.wavelengths_px=[4.0, 8.0]", "gratings.n_orientations=4", "gratings.n_phases=2",

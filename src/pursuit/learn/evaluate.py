@@ -208,7 +208,7 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
     """The oracle's RMSE and the supervised and distilled actors' (fitted on trajectories of their own seed) on
     ``cases`` (:mod:`pursuit.learn.references`). By default their data are min(6, n) trajectories as long as the
     test's (6 × 1,000 for the paper's)."""
-    scfg = scfg or SupervisedConfig(n_trajectories=min(6, ecfg.n_trajectories), length_it=ecfg.length_it)
+    scfg = scfg or reference_fit_config(ecfg)
     out = {"oracle": _summary([run_case(world, frozen, learner, c, "vision_proprio", False, 0, oracle=True)["rmse"]
                                for c in cases])}
     if progress:
@@ -229,6 +229,13 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
             out[f"{name}/{mode}"] = _tracked(world, frozen, supervised, cases, condition, mode, ecfg, progress,
                                              f"{name}/{mode}")
     return out
+
+
+def reference_fit_config(ecfg: EvalConfig, epochs: int | None = None) -> SupervisedConfig:
+    """How :func:`reference_rmses` fits its actors by default for the protocol ``ecfg``: min(6, n) recorded
+    trajectories as long as the test's, and ``epochs`` passes of Adam (None: SupervisedConfig's 200)."""
+    scfg = SupervisedConfig(n_trajectories=min(6, ecfg.n_trajectories), length_it=ecfg.length_it)
+    return scfg if epochs is None else replace(scfg, epochs=epochs)
 
 
 def _policy_seed(ecfg: EvalConfig, trajectory: int) -> int:
