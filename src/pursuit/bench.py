@@ -49,7 +49,7 @@ def bench_world(backend: str, n_steps: int = 100, seed: int = 0, n_textures: int
     try:
         step_ms = median_ms(lambda: world.step(rng.integers(0, 11, size=2)), n_steps)
         render_ms = median_ms(world.renderer.render_window, n_steps)
-        texture_ms = median_ms(world._new_texture, n_textures, warmup=1)
+        texture_ms = median_ms(world.new_texture, n_textures, warmup=1)
         name = type(world.renderer).__name__
     finally:
         world.close()

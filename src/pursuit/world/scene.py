@@ -145,7 +145,9 @@ class World:
         center = eye + d * (distance / float(d @ FORWARD))
         return center, -FORWARD, self.cfg.plane.size_m
 
-    def _new_texture(self) -> None:
+    def new_texture(self) -> None:
+        """Draw the next plane texture and distance from the world's streams and put it on the plane, as every
+        training reset does (``pursuit bench`` times it)."""
         cfg = self.cfg.plane
         low, high = cfg.distance_range_m
         self.distance = cfg.distance_m or float(self.rngs["world.plane"].uniform(low, high))
@@ -196,7 +198,7 @@ class World:
             self.arm_babbler.restart()
             self.plane_babbler.restart()
         if self.reset_now:
-            self._new_texture()
+            self.new_texture()
             self.eye = reset_eye(self.cfg.eye, 1)
         self._move_arm_and_plane()
         if self.reset_now:
