@@ -331,3 +331,33 @@ def test_the_policy_for_the_dark_learns_beside_the_actor_and_acts_only_in_the_da
     sighted, _ = learner_step(dark_cfg, dark, windows, proprio, torch.tensor([False]), learn=False)
     same, _ = learner_step(lcfg, dark, windows, proprio, torch.tensor([False]), learn=False)
     assert torch.equal(sighted.probs, same.probs)
+
+
+def test_the_policy_for_the_dark_can_drive_the_blind_steps_and_theta_then_skips_them(monkeypatch):
+    """With ``dark_policy_drives_blind`` a blind training step acts with θ_D on φ̃_v = 0 and gives θ nothing to
+    learn (ψ = 0, no entropy step), while θ_D still learns; it refuses to run without blind steps or θ_D."""
+    from dataclasses import replace
+
+    import pursuit.learn.loop as loop
+    from pursuit.config import ConfigError
+    from pursuit.control.dark import dark_forward
+
+    real = loop.feat.normalise  # past the warm-up, where φ̃_v is 0 and the teacher equals the dark policy
+    monkeypatch.setattr(loop.feat, "normalise", lambda vcfg, norm, phi_v: real(vcfg, norm, phi_v) + phi_v / 10)
+    lcfg = short_config().learner
+    cfg = replace(lcfg, controller=replace(lcfg.controller, dark_policy_step=0.05, visual_dropout=1.0,
+                                           dark_policy_drives_blind=True))
+    windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(1))
+    st, gen = init_learner(cfg, 0), torch.Generator().manual_seed(2)
+    st = replace(st, nac=replace(st.nac, dark_theta=st.nac.dark_theta * 3))  # θ_D and θ act differently
+    for _ in range(3):
+        before = st
+        decision, st = learner_step(cfg, st, windows, torch.randn(1, 16, generator=gen), torch.tensor([False]))
+    phi_p = st.features_prev[:, lcfg.controller.actor.n_visual:]
+    torch.testing.assert_close(decision.probs, dark_forward(cfg.controller, before.nac, phi_p).probs)
+    assert not st.psi_prev.any()
+    assert torch.equal(st.nac.theta, before.nac.theta)  # the vanilla rule with ψ = 0, and no entropy step
+    assert not torch.equal(st.nac.dark_theta, before.nac.dark_theta)
+    for bad in ({"visual_dropout": 0.0}, {"dark_policy_step": 0.0}):
+        with pytest.raises(ConfigError, match="dark_policy_drives_blind"):
+            replace(cfg.controller, **bad)

@@ -67,8 +67,14 @@ class NacConfig(Validated):
                                     "with phi_v := 0) from the sighted actor by SGD at this step, and test "
                                     "proprioception alone with it (control/dark.py); 0: the paper's, Eq. 10's one set "
                                     "of parameters acts in the dark")
+    dark_policy_drives_blind: bool = param(False, doc="on the blind steps of visual_dropout the policy for the dark acts "
+                                           "(it learns on the states it reaches itself, as in the dark test) and "
+                                           "theta does not learn from them; false: theta acts on every step")
 
     def _check(self) -> None:
+        if self.dark_policy_drives_blind and (self.dark_policy_step == 0 or self.visual_dropout == 0):
+            raise ConfigError("dark_policy_drives_blind = true needs dark_policy_step > 0 (a policy for the dark that "
+                              "learns) and visual_dropout > 0 (blind steps for it to drive)")
         if self.proprio_learns_blind_only and self.visual_dropout == 0:
             raise ConfigError("proprio_learns_blind_only = true needs visual_dropout > 0: with no blind steps the "
                               "proprioceptive pathway would never learn")

@@ -246,7 +246,9 @@ def learner_decide(
         nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed)
     actor_phi_v, blind = _actor_visual_input(cfg, st, phi_v, learn and act)
     dark = cfg.controller.dark_policy_step > 0  # a policy for the dark of its own (control/dark.py)
-    fwd = actor_forward(cfg.controller.actor, nac.dark_theta if dark and visual_off else nac.theta, actor_phi_v, phi_p)
+    dark_acts = (blind & cfg.controller.dark_policy_drives_blind) | visual_off if dark else torch.zeros_like(blind)
+    acting = torch.where(dark_acts[:, None, None], nac.dark_theta, nac.theta) if dark_acts.any() else nac.theta
+    fwd = actor_forward(cfg.controller.actor, acting, actor_phi_v, phi_p)  # θ_D sees φ̃_v = 0 where it acts
     if act:  # each trial draws from its own (CPU) stream, so a trial's actions do not depend on the others
         probs = fwd.probs.cpu()
         actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
@@ -266,11 +268,12 @@ def learner_decide(
 
     def finish() -> LearnerState:
         new_nac, psi = nac, st.psi_prev
-        if act and learn:
+        if act and learn:  # ψ := 0 where θ_D acted: the advantage fit and the vanilla rule skip those steps
             psi = _learning_pathways(cfg, log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)), blind)
+            psi = torch.where(dark_acts[:, None, None], torch.zeros_like(psi), psi)
             if cfg.controller.entropy_bonus > 0:
                 grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
-                new_nac = entropy_step(cfg.controller, nac, grad, enc.valid)
+                new_nac = entropy_step(cfg.controller, nac, grad, enc.valid & ~dark_acts)
             if dark:
                 new_nac = distil_step(cfg.controller, new_nac, dark_fwd, teacher, enc.valid)
         return LearnerState(learn_encoder(), new_nac, visual_norm, proprio_norm, features, psi,
