@@ -9,6 +9,7 @@ LRU cache: a full-size texture is 12 MB, and the McGill database has about 850 i
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -166,12 +167,21 @@ def load_bundled(name: str) -> np.ndarray | None:
     if name not in BUNDLED_NAMES:
         raise ValueError(f"{name!r} is not an allow-listed bundled image; allowed: {', '.join(BUNDLED_NAMES)}")
     try:
-        import skimage.data
-
-        return np.asarray(getattr(skimage.data, name)())
+        return _bundled_pixels(name)
     except Exception as err:  # noqa: BLE001 - a missing or broken file degrades to the other sources
         warnings.warn(f"bundled texture {name!r} could not be loaded ({err}); skipped", stacklevel=2)
         return None
+
+
+@functools.lru_cache(maxsize=None)
+def _bundled_pixels(name: str) -> np.ndarray:
+    """The decoded photo, read-only and decoded once per process: every world builds a texture library, and the
+    eight PNG decodes cost about 0.1-0.2 s each time (a failure is not cached)."""
+    import skimage.data
+
+    img = np.asarray(getattr(skimage.data, name)())
+    img.setflags(write=False)
+    return img
 
 
 def read_image(path: Path) -> np.ndarray:

@@ -184,7 +184,8 @@ def test_textured_hand_needs_mujoco(robot):
 
 def test_mujoco_texture_that_fits_its_allocation_is_written_in_place_and_renders_as_a_recompiled_one(mj, robot, pose):
     """A smaller texture overwrites the allocation without a recompile (the plane's texture changes shape with
-    its distance); the image is the one a renderer compiled for that texture shows."""
+    its distance); the image is the one a renderer compiled for that texture shows; a larger one recompiles once,
+    when next rendered."""
     from pursuit.world.render.mujoco_backend import MujocoRenderer
 
     rng = np.random.default_rng(3)
@@ -195,6 +196,7 @@ def test_mujoco_texture_that_fits_its_allocation_is_written_in_place_and_renders
     try:
         eye = mj.kin.gaze_angles_to_point(_texture_point(mj, 0.4, 0.45)[None])[0]
         mj.set_texture(big)
+        mj.render_window()  # the model is compiled when next needed: now, for the big texture
         n = len(compiles)
         for texture in (small, other):
             mj.set_texture(texture)  # both fit the big one's allocation
@@ -208,7 +210,37 @@ def test_mujoco_texture_that_fits_its_allocation_is_written_in_place_and_renders
                 fresh.close()
             assert a.std() > 0.05 and np.array_equal(a, b)
         mj.set_texture(rng.random((320, 430)).astype(np.float32))  # larger than any so far: compiled again
-        assert len(compiles) == n + 1
+        assert len(compiles) == n
+        mj.render_window()
+        mj.render_window()
+        assert len(compiles) == n + 1  # once, at the next render
     finally:
         mj._compile = real
         mj.set_texture(np.full((8, 8), 0.5, np.float32))
+
+
+def test_mujoco_set_up_calls_before_the_first_render_compile_the_model_once(mj, robot, pose, monkeypatch):
+    """A world's start sets the plane's size and its first texture; the model is built once, at the first render,
+    and shows what a renderer that was compiled at every step shows (the already warm one, ``mj``)."""
+    from pursuit.world.render.mujoco_backend import MujocoRenderer
+
+    compiles = []
+    real = MujocoRenderer._compile
+    monkeypatch.setattr(MujocoRenderer, "_compile", lambda self: compiles.append(1) or real(self))
+    texture = np.random.default_rng(4).random((150, 210)).astype(np.float32)
+    center, normal, size = np.array([0.6, 0.0, 0.3]), np.array([-1.0, 0.0, 0.0]), np.array([1.1, 0.9])
+    fresh = MujocoRenderer(RenderConfig(backend="mujoco"), robot)
+    try:
+        fresh.set_plane(center, normal, size)
+        fresh.set_texture(texture)
+        eye = mj.kin.gaze_angles_to_point(center[None])[0]
+        a = pose(fresh, OUT_OF_VIEW_ARM, eye).render_window()
+        assert len(compiles) == 1
+        mj.set_plane(center, normal, size)
+        mj.set_texture(texture)
+        b = pose(mj, OUT_OF_VIEW_ARM, eye).render_window()
+    finally:
+        fresh.close()
+        mj.set_plane(*MujocoRenderer.DEFAULT_PLANE)
+        mj.set_texture(np.full((8, 8), 0.5, np.float32))
+    assert a.std() > 0.02 and np.array_equal(a, b)

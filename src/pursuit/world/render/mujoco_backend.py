@@ -85,12 +85,20 @@ class MujocoRenderer(SceneRenderer):
         self._plane = [np.asarray(x, np.float64) for x in self.DEFAULT_PLANE]
         self._tex = np.full((8, 8), 128, np.uint8)
         self._hand_tile: np.ndarray | None = None  # (512, 512) grey in [0, 1], made on first use
-        self.ctx = None
-        self._compile()
+        self.ctx, self.model, self._tex_capacity = None, None, 0
+        self._stale = True  # the model is built when first needed, once the scene's set-up calls have come
+
+    def _ready(self) -> None:
+        """Build the model if a set-up call made it stale: a world's start (plane size, then its first texture) then
+        costs one compilation instead of three."""
+        if self._stale:
+            self._compile()
 
     def _compile(self) -> None:
-        """(Re)build model, data, scene and GL context: at start, and when the plane size or texture shape changes."""
+        """(Re)build model, data, scene and GL context: when first needed, and when the plane size or texture shape
+        changes."""
         mj = self.mj
+        self._stale = False
         spec = _spec_from_urdf(self.robot)
         spec.visual.global_.offwidth, spec.visual.global_.offheight = _MAX_PX
         spec.visual.headlight.active = 0
@@ -176,25 +184,31 @@ class MujocoRenderer(SceneRenderer):
             geom.meshname, geom.material, geom.rgba = uv_mesh.name, "hand_mat", [1, 1, 1, 1]
 
     def _apply_arm(self) -> None:
+        if self._stale:  # applied by the compilation
+            return
         for name, value in zip(ARM_JOINTS, self.arm_deg):
             self.data.qpos[self._qadr[name]] = np.radians(value)
 
     def _apply_wrist(self, wrist_deg: np.ndarray) -> None:
+        if self._stale:
+            return
         for name, value in zip(WRIST_JOINTS, wrist_deg):
             self.data.qpos[self._qadr[name]] = np.radians(value)
 
     def _apply_eye(self) -> None:
+        if self._stale:
+            return
         for name, value in zip(EYE_JOINTS, self.eye_deg):
             self.data.qpos[self._qadr[name]] = np.radians(value)
 
     def set_plane(self, center_world: np.ndarray, normal: np.ndarray, size_m: np.ndarray) -> None:
-        """See :meth:`Renderer.set_plane`. A new size recompiles the model (about a second, rare)."""
+        """See :meth:`Renderer.set_plane`. A new size recompiles the model (when next needed; rare)."""
         size = np.asarray(size_m, np.float64).reshape(2)
         resize = not np.array_equal(size, self._plane[2])
         self._plane = [np.asarray(center_world, np.float64).reshape(3), np.asarray(normal, np.float64).reshape(3), size]
-        if resize:
-            self._compile()
-        self._move_plane()
+        self._stale = self._stale or resize
+        if not self._stale:
+            self._move_plane()
 
     def _move_plane(self) -> None:
         self.data.mocap_pos[0] = self._plane[0]
@@ -203,14 +217,15 @@ class MujocoRenderer(SceneRenderer):
     def set_texture(self, image: np.ndarray) -> None:
         """See :meth:`Renderer.set_texture`. A texture that fits the plane texture's allocation in the model (the
         largest shape compiled so far) is written in place, with the model's width and height set to its shape, and
-        re-uploaded; a larger one recompiles the model. Both render the same image (tested), but a recompile costs
-        about 0.3 s, and the plane's texture changes shape at every new distance (it is low-passed for it)."""
+        re-uploaded; a larger one recompiles the model (when next needed). Both render the same image (tested), but a
+        recompile costs about 0.3 s, and the plane's texture changes shape at every new distance (it is low-passed
+        for it)."""
         tex = (np.clip(np.asarray(image, np.float32), 0, 1) * 255 + 0.5).astype(np.uint8)
         if np.array_equal(tex, self._tex):
             return
         self._tex = tex
-        if tex.size > self._tex_capacity:
-            self._compile()
+        if self._stale or tex.size > self._tex_capacity:
+            self._stale = True
             return
         m = self.model
         adr, n = m.tex_adr[self.tex_id], tex.size * 3
@@ -221,6 +236,7 @@ class MujocoRenderer(SceneRenderer):
 
     def _update_scene(self, cam_pose: np.ndarray, fovy: float) -> None:
         """Kinematics and scene update; the eye uses the r_eye camera, any other pose overrides the GL camera."""
+        self._ready()
         mj, m = self.mj, self.model
         mj.mj_kinematics(m, self.data)
         mj.mj_camlight(m, self.data)
@@ -266,6 +282,7 @@ class MujocoRenderer(SceneRenderer):
 
     def camera_pose(self) -> np.ndarray:
         """MuJoCo's own world pose (4,4) of the eye camera in our convention (for cross-checking)."""
+        self._ready()
         self.mj.mj_kinematics(self.model, self.data)
         self.mj.mj_camlight(self.model, self.data)  # camera poses are computed here, not in mj_kinematics
         pose = np.eye(4)
