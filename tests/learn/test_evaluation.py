@@ -183,6 +183,7 @@ def test_evaluate_command(tmp_path, capsys):
     assert again["vision_proprio/greedy"] == ck["40"]["vision_proprio/greedy"]
     assert again["still_eye"] == ck["40"]["still_eye"]
     assert again["vision_proprio/sampled"]["per_trajectory"] != ck["40"]["vision_proprio/sampled"]["per_trajectory"]
+    assert ck["40"]["proprio_actor"] == "shared_eq10" and "proprio_actor" not in again  # who acted in the dark
 
 
 def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):

@@ -200,6 +200,8 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
             out[f"{condition}/{mode}"] = _tracked(world, frozen, learner, cases, condition, mode, ecfg, progress,
                                                   f"{condition}/{mode}")
     out["still_eye"] = _summary([still_eye_rmse(world, c) for c in cases])
+    if "proprio" in conditions:  # which network the proprioception-only test drove (control/dark.py)
+        out["proprio_actor"] = "dark_policy" if cfg.controller.dark_policy_step > 0 else "shared_eq10"
     return out
 
 
