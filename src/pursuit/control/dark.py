@@ -10,9 +10,11 @@ the robot's own sighted behaviour, with no ground truth:
 
 at every training step in which the robot acts. The teacher θ_T is the actor that evaluations test
 (:func:`pursuit.control.nac.evaluated_theta`: θ̄ or θ) on the step's real φ̃_v, so the blind steps of
-``visual_dropout`` teach too. θ_D never acts while training: θ, the critic and the world are exactly what they are
-without it. The proprioception-only test acts with θ_D. Its offline counterpart is the ``distilled_proprio``
-reference (:mod:`pursuit.learn.references`), the same network fitted by Adam to the same teacher.
+``visual_dropout`` teach too. By default θ_D never acts while training: θ, the critic and the world are exactly what
+they are without it. With ``dark_policy_drives_blind`` it acts on the blind steps instead of θ, so that it learns
+on the states its own actions lead to (learn/loop.py). The proprioception-only test acts with θ_D. Its offline
+counterpart is the ``distilled_proprio`` reference (:mod:`pursuit.learn.references`), the same network fitted by
+Adam to the same teacher.
 """
 
 from __future__ import annotations
