@@ -270,7 +270,8 @@ def learner_decide(
         new_nac, psi = nac, st.psi_prev
         if act and learn:  # ψ := 0 where θ_D acted: the advantage fit and the vanilla rule skip those steps
             psi = _learning_pathways(cfg, log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)), blind)
-            psi = torch.where(dark_acts[:, None, None], torch.zeros_like(psi), psi)
+            if dark_acts.any():
+                psi = torch.where(dark_acts[:, None, None], torch.zeros_like(psi), psi)
             if cfg.controller.entropy_bonus > 0:
                 grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
                 new_nac = entropy_step(cfg.controller, nac, grad, enc.valid & ~dark_acts)
