@@ -183,7 +183,7 @@ def nac_update(
     theta_average = state.theta_average
     if cfg.actor_average_half_life > 0:
         theta_average = torch.lerp(theta_average, theta, 1.0 - 2.0 ** (-1.0 / cfg.actor_average_half_life))
-    new = NacState(
+    new = replace(state,  # dark_theta, the policy for the dark, is kept: control/dark.py updates it
         theta=torch.where(keep[:, None, None], theta, state.theta),
         advantage=torch.where(keep[:, None, None], advantage, state.advantage),
         critic=torch.where(keep[:, None], critic, state.critic),
@@ -193,7 +193,6 @@ def nac_update(
         n_updates=n + keep.to(n.dtype),
         td_sq_ema=torch.where(keep, td_sq, state.td_sq_ema),
         theta_average=torch.where(keep[:, None, None], theta_average, state.theta_average),
-        dark_theta=state.dark_theta,
     )
     residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),
