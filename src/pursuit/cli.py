@@ -187,6 +187,8 @@ def _add_analysis_commands(sub) -> None:
                    "the same test trajectories (0: the protocol's): how much of a sampled RMSE is chance")
     p.add_argument("--online-actor", action="store_true", help="test θ, the actor as it acted in training, instead "
                    "of its moving average θ̄ (runs with learner.controller.actor_average_half_life > 0)")
+    p.add_argument("--shared-actor-in-the-dark", action="store_true", help="test proprioception alone with Eq. 10's "
+                   "shared actor even where the run learnt a policy for the dark (learner.controller.dark_policy_step)")
     p.add_argument("--modes", default="sampled,greedy", help="action selection: sampled, greedy or both")
     p.add_argument("--conditions", default="vision_proprio,vision,proprio", help="test conditions to run")
     p.add_argument("--out-file", help="write the JSON here (default RUN/evaluation.json)")

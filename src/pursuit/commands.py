@@ -197,7 +197,8 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
 
     torch.set_num_threads(cfg.train.threads)  # as training does: parallel evaluations must not oversubscribe
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed,
-                      sampling_draw=args.sampling_draw, online_actor=args.online_actor)
+                      sampling_draw=args.sampling_draw, online_actor=args.online_actor,
+                      shared_actor_in_the_dark=args.shared_actor_in_the_dark)
     modes = tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
         raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
@@ -225,6 +226,7 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
     out = {"run": str(run), "protocol": {"trajectories": ecfg.n_trajectories, "length_it": ecfg.length_it,
                                            "test_seed": ecfg.test_seed, "sampling_draw": ecfg.sampling_draw,
                                            "online_actor": ecfg.online_actor,
+                                           "shared_actor_in_the_dark": ecfg.shared_actor_in_the_dark,
                                            "world_overrides": args.world_overrides},
            "checkpoints": results}
     out_file.write_text(json.dumps(out, indent=2))

@@ -362,3 +362,29 @@ def test_the_policy_for_the_dark_can_drive_the_blind_steps_and_theta_then_skips_
     for bad in ({"visual_dropout": 0.0}, {"dark_policy_step": 0.0}):
         with pytest.raises(ConfigError, match="dark_policy_drives_blind"):
             replace(cfg.controller, **bad)
+
+
+def test_the_dark_test_of_a_run_with_a_dark_policy_can_use_the_shared_actor():
+    """``shared_actor_in_the_dark`` gives the P test that the run would have had without its policy for the dark,
+    and the result says which network acted."""
+    from dataclasses import replace
+
+    from pursuit.world.scene import World
+
+    cfg = short_config()
+    lcfg = cfg.learner
+    dark = replace(lcfg, controller=replace(lcfg.controller, dark_policy_step=0.05))
+    learner = init_learner(dark, 0)
+    learner = replace(learner, nac=replace(learner.nac, dark_theta=learner.nac.dark_theta + 0.5))  # acts differently
+    world = World(cfg.world, seed=0)
+    try:
+        def p_test(run_cfg, **kw):
+            out = ev.evaluate_learner(world, run_cfg, learner, ev.EvalConfig(n_trajectories=1, length_it=15, **kw),
+                                      modes=("sampled",), conditions=("proprio",))
+            return out["proprio/sampled"]["per_trajectory"], out["proprio_actor"]
+
+        with_dark, shared, plain = p_test(dark), p_test(dark, shared_actor_in_the_dark=True), p_test(lcfg)
+    finally:
+        world.close()
+    assert (with_dark[1], shared[1], plain[1]) == ("dark_policy", "shared_eq10", "shared_eq10")
+    assert shared[0] == plain[0] and with_dark[0] != plain[0]

@@ -51,6 +51,8 @@ class EvalConfig(Validated):
                                "protocol's own): repeated draws measure how much of a sampled RMSE is chance")
     online_actor: bool = param(False, doc="test θ, the actor as it acted in training, instead of its moving average "
                                "θ̄ (runs with controller.actor_average_half_life > 0; the same actor otherwise)")
+    shared_actor_in_the_dark: bool = param(False, doc="test proprioception alone with Eq. 10's shared actor even where "
+                                           "the run learnt a policy for the dark (controller.dark_policy_step > 0)")
 
 
 @dataclass(frozen=True)
@@ -189,6 +191,8 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     and the supervised actors (V+P, and proprioception alone) and the distilled one (proprioception alone), in
     every mode, on the same trajectories
     (:mod:`pursuit.learn.references`)."""
+    if ecfg.shared_actor_in_the_dark:  # the test as if the run had no policy for the dark (control/dark.py)
+        cfg = replace(cfg, controller=replace(cfg.controller, dark_policy_step=0.0, dark_policy_drives_blind=False))
     frozen = frozen_learner_config(cfg)
     learner = learner if ecfg.online_actor else evaluated_learner(cfg, learner)
     cases = test_cases(ecfg, world)
