@@ -175,10 +175,12 @@ def test_evaluate_command(tmp_path, capsys):
         assert len(ck["40"][key]["per_trajectory"]) == 2 and np.isfinite(ck["40"][key]["mean"])
     # another draw of the sampled actions: the same trajectories, so greedy is unchanged and sampled is not
     assert main(["evaluate", str(run), "--trajectories", "2", "--length", "12", "--no-untrained", "--conditions",
-                 "vision_proprio", "--sampling-draw", "1", "--out-file", str(tmp_path / "draw1.json")]) == 0
+                 "vision_proprio", "--sampling-draw", "1", "--shared-actor-in-the-dark",
+                 "--out-file", str(tmp_path / "draw1.json")]) == 0
     assert "feedback / feedforward pan" in capsys.readouterr().out  # the gain's split, printed beside the RMSE
     draw = json.loads((tmp_path / "draw1.json").read_text())
     assert draw["protocol"]["sampling_draw"] == 1 and out["protocol"]["sampling_draw"] == 0
+    assert draw["protocol"]["shared_actor_in_the_dark"] and not out["protocol"]["shared_actor_in_the_dark"]
     again = draw["checkpoints"]["40"]
     assert again["vision_proprio/greedy"] == ck["40"]["vision_proprio/greedy"]
     assert again["still_eye"] == ck["40"]["still_eye"]
