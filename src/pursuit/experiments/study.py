@@ -94,8 +94,8 @@ SCALES: dict[str, list[str]] = {
         "trials=1", "iterations=60", "eval_every_it=30",
         'run_overrides=["train.controller_start_it=20", "train.log_every_it=10", "train.resume_every_it=30", '
         '"learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10"]',
-        "curve.n_trajectories=1", "curve.length_it=15", "final.n_trajectories=2", "final.length_it=20", "reference_epochs=20",
-        "frequency.frequencies_hz=[2.0]", "frequency.cycles=2", "appearance.n_trajectories=1",
+        "curve.n_trajectories=1", "curve.length_it=15", "final.n_trajectories=2", "final.length_it=20",
+        "reference_epochs=20", "frequency.frequencies_hz=[2.0]", "frequency.cycles=2", "appearance.n_trajectories=1",
         "prediction.iterations=20", "prediction.gabor_nodes=8",
         "gratings.wavelengths_px=[4.0, 8.0]", "gratings.n_orientations=4", "gratings.n_phases=2",
         "gratings.v_step_deg=1.0",
