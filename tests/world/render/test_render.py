@@ -244,3 +244,15 @@ def test_mujoco_set_up_calls_before_the_first_render_compile_the_model_once(mj, 
         mj.set_plane(*MujocoRenderer.DEFAULT_PLANE)
         mj.set_texture(np.full((8, 8), 0.5, np.float32))
     assert a.std() > 0.02 and np.array_equal(a, b)
+
+
+def test_mujoco_renderer_closed_before_any_render_frees_its_context_once(robot):
+    """The model is built lazily, so a renderer may close with no model: its GL context is still freed, and a
+    second close does nothing."""
+    from pursuit.world.render.mujoco_backend import MujocoRenderer
+
+    fresh = MujocoRenderer(RenderConfig(backend="mujoco"), robot)
+    assert fresh.model is None
+    fresh.close()
+    assert fresh.gl is None and fresh.ctx is None
+    fresh.close()

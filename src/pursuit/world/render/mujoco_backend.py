@@ -292,11 +292,14 @@ class MujocoRenderer(SceneRenderer):
         return pose
 
     def close(self) -> None:
-        if self.ctx is not None:
-            self.gl.make_current()
+        if self.gl is None:
+            return
+        self.gl.make_current()
+        if self.ctx is not None:  # None when the model was never built (no render)
             self.ctx.free()
             self.ctx = None
-            self.gl.free()
+        self.gl.free()
+        self.gl = None
 
 
 __all__ = ["MujocoRenderer", "box_texcoords"]
