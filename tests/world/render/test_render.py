@@ -246,7 +246,7 @@ def test_mujoco_set_up_calls_before_the_first_render_compile_the_model_once(mj, 
     assert a.std() > 0.02 and np.array_equal(a, b)
 
 
-def test_mujoco_renderer_closed_before_any_render_frees_its_context_once(robot):
+def test_mujoco_renderer_closed_before_any_render_frees_its_context_once(mj, robot):  # mj: skips without GL
     """The model is built lazily, so a renderer may close with no model: its GL context is still freed, and a
     second close does nothing."""
     from pursuit.world.render.mujoco_backend import MujocoRenderer
