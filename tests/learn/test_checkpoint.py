@@ -91,7 +91,10 @@ def test_a_checkpoint_of_a_newer_format_is_refused_naming_the_versions(tmp_path)
         load_checkpoint(path, kind="resume")
 
 
-def test_a_version_2_checkpoint_gets_the_average_of_theta_at_theta(tmp_path):
+@pytest.mark.parametrize("version, added", [(2, ("theta_average", "dark_theta")), (3, ("dark_theta",))])
+def test_an_older_checkpoint_gets_the_fields_added_since_at_theta(tmp_path, version, added):
+    """Version 3 added the moving average of θ, version 4 the policy for the dark; a file without them gets each
+    as a copy of its θ, and keeps everything it has."""
     from pursuit.learn.checkpoint import FORMAT
     from pursuit.learn.loop import init_learner
     from pursuit.learn.run import learner_state_dict
@@ -99,28 +102,12 @@ def test_a_version_2_checkpoint_gets_the_average_of_theta_at_theta(tmp_path):
     from .test_train_evaluate import short_config
 
     new = learner_state_dict(init_learner(short_config().learner, 0))
-    new["nac"]["theta"] = new["nac"]["theta"] + 1.0  # θ has moved away from where a new average would start
-    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k != "theta_average"}}
-    torch.save({"format": FORMAT, "version": 2, "kind": "resume", "architecture": "predictive", "learner": old},
-               tmp_path / "v2.pt")
-    data = load_checkpoint(tmp_path / "v2.pt", kind="resume")
+    new["nac"]["theta"] = new["nac"]["theta"] + 1.0  # θ has moved away from where the new fields would start
+    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k not in added}}
+    path = tmp_path / f"v{version}.pt"
+    torch.save({"format": FORMAT, "version": version, "kind": "resume", "architecture": "predictive",
+                "learner": old}, path)
+    data = load_checkpoint(path, kind="resume")
     assert data["version"] == 4
-    assert torch.equal(data["learner"]["nac"]["theta_average"], new["nac"]["theta"])
-
-
-def test_a_version_3_checkpoint_gets_the_dark_policy_at_theta(tmp_path):
-    from pursuit.learn.checkpoint import FORMAT
-    from pursuit.learn.loop import init_learner
-    from pursuit.learn.run import learner_state_dict
-
-    from .test_train_evaluate import short_config
-
-    new = learner_state_dict(init_learner(short_config().learner, 0))
-    new["nac"]["theta"] = new["nac"]["theta"] + 1.0  # θ has moved away from where a new dark policy would start
-    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k != "dark_theta"}}
-    torch.save({"format": FORMAT, "version": 3, "kind": "evaluation", "architecture": "predictive", "learner": old},
-               tmp_path / "v3.pt")
-    data = load_checkpoint(tmp_path / "v3.pt", kind="evaluation")
-    assert data["version"] == 4
-    assert torch.equal(data["learner"]["nac"]["dark_theta"], new["nac"]["theta"])
-    assert torch.equal(data["learner"]["nac"]["theta_average"], new["nac"]["theta_average"])
+    for name, value in data["learner"]["nac"].items():
+        assert torch.equal(value, new["nac"]["theta"] if name in added else new["nac"][name]), name

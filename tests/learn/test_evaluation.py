@@ -325,7 +325,7 @@ def test_the_policy_for_the_dark_learns_beside_the_actor_and_acts_only_in_the_da
         assert torch.equal(getattr(plain.nac, name), getattr(dark.nac, name)), name
     assert torch.equal(plain.nac.dark_theta, init_learner(lcfg, 0).nac.dark_theta)
     assert not torch.equal(dark.nac.dark_theta, plain.nac.dark_theta)
-    assert float(dark_decision.diagnostics["dark_kl"][0]) >= 0
+    assert float(dark_decision.diagnostics["dark_kl"][0]) > 0  # the teacher sees phi_v, the dark policy does not
 
     proprio = torch.randn(1, 16, generator=torch.Generator().manual_seed(3))
     blind, after = learner_step(dark_cfg, dark, windows, proprio, torch.tensor([False]), learn=False, visual_off=True)

@@ -27,19 +27,20 @@ from torch import Tensor
 
 def migrate_v3(data: dict[str, Any]) -> dict[str, Any]:
     """A version-3 checkpoint as version 4: the policy for the dark (``dark_policy_step``) starts at θ."""
-    out = {**data, "version": 4}
-    if "learner" in data:
-        nac = data["learner"]["nac"]
-        out["learner"] = {**data["learner"], "nac": {**nac, "dark_theta": nac["theta"].clone()}}
-    return out
+    return _with_nac_field_at_theta(data, "dark_theta", version=4)
 
 
 def migrate_v2(data: dict[str, Any]) -> dict[str, Any]:
     """A version-2 checkpoint as version 3: the moving average of θ (``actor_average_half_life``) starts at θ."""
-    out = {**data, "version": 3}
+    return _with_nac_field_at_theta(data, "theta_average", version=3)
+
+
+def _with_nac_field_at_theta(data: dict[str, Any], name: str, version: int) -> dict[str, Any]:
+    """``data`` at format ``version``, its controller given the new field ``name`` as a copy of its θ."""
+    out = {**data, "version": version}
     if "learner" in data:
         nac = data["learner"]["nac"]
-        out["learner"] = {**data["learner"], "nac": {**nac, "theta_average": nac["theta"].clone()}}
+        out["learner"] = {**data["learner"], "nac": {**nac, name: nac["theta"].clone()}}
     return out
 
 
