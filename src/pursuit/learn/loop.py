@@ -260,7 +260,9 @@ def learner_decide(
         "phi_v_z_rms": phi_v.square().mean(-1).sqrt(),
     }
     if dark and learn and act:  # the teacher is the tested actor on the real φ̃_v, also on the blind steps
-        teacher = actor_forward(cfg.controller.actor, evaluated_theta(cfg.controller, nac), phi_v, phi_p).probs
+        tested = evaluated_theta(cfg.controller, nac)
+        same = tested is acting and not blind.any()  # then the acting pass was the teacher's: not computed twice
+        teacher = fwd.probs if same else actor_forward(cfg.controller.actor, tested, phi_v, phi_p).probs
         dark_fwd = dark_forward(cfg.controller, nac, phi_p)
         controller_diag["dark_kl"] = distillation_kl(teacher, dark_fwd.probs)
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
