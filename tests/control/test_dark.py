@@ -53,3 +53,22 @@ def test_the_dark_policy_converges_to_a_teacher_that_sees_only_proprioception():
         state = replace(st, dark_theta=st.dark_theta.mean(0, keepdim=True).expand(64, -1, -1).clone())
     assert start > 0.1
     assert kl(state) < 0.1 * start
+
+
+def test_the_teacher_is_the_tested_actor_on_the_real_features_whether_reused_or_computed():
+    """The acting pass is reused as the teacher only when it is the tested actor's on the real φ̃_v; otherwise (a
+    blind trial, or θ̄ tested) the teacher is computed, and both give the tested actor's probabilities."""
+    from pursuit.control.dark import teacher_and_dark_forward
+
+    gen = torch.Generator().manual_seed(3)
+    state = init_nac(CFG, 2, gen)
+    state = replace(state, theta_average=state.theta + 0.2 * torch.randn(state.theta.shape, generator=gen))
+    phi_v, phi_p = torch.randn(2, SMALL.n_visual, generator=gen), torch.randn(2, SMALL.n_proprio, generator=gen)
+    sighted = actor_forward(SMALL, state.theta, phi_v, phi_p)
+    expected = {"theta": sighted.probs, "theta_average": actor_forward(SMALL, state.theta_average, phi_v, phi_p).probs}
+    for cfg, tested in ((CFG, "theta"), (replace(CFG, actor_average_half_life=5.0), "theta_average")):
+        for blind in (torch.tensor([False, False]), torch.tensor([True, False])):
+            acting_fwd = sighted if not blind.any() else actor_forward(SMALL, state.theta, phi_v * ~blind[:, None], phi_p)
+            teacher, dark = teacher_and_dark_forward(cfg, state, state.theta, acting_fwd, phi_v, phi_p, blind)
+            torch.testing.assert_close(teacher, expected[tested])
+            torch.testing.assert_close(dark.probs, dark_forward(cfg, state, phi_p).probs)

@@ -24,7 +24,7 @@ from dataclasses import replace
 import torch
 from torch import Tensor
 
-from pursuit.control.nac import NacConfig, NacState
+from pursuit.control.nac import NacConfig, NacState, evaluated_theta
 from pursuit.control.policy import ActorForward, actor_forward, backprop_logits
 
 
@@ -32,6 +32,24 @@ def dark_forward(cfg: NacConfig, state: NacState, phi_p: Tensor) -> ActorForward
     """The dark policy's forward pass (Eq. 9-10 with φ̃_v := 0) on ``phi_p`` (B, n_proprio); probs (B, 2, 11)."""
     blind = torch.zeros(len(phi_p), cfg.actor.n_visual, dtype=phi_p.dtype, device=phi_p.device)
     return actor_forward(cfg.actor, state.dark_theta, blind, phi_p)
+
+
+def teacher_and_dark_forward(cfg: NacConfig, state: NacState, acting: Tensor, acting_fwd: ActorForward, phi_v: Tensor,
+                             phi_p: Tensor, blind: Tensor) -> tuple[Tensor, ActorForward]:
+    """The teacher's probabilities (B, 2, 11), the tested actor on the real ``phi_v`` (B, n_visual), and
+    :func:`dark_forward`, for one training step.
+
+    Args:
+        acting, acting_fwd: the parameters (B, 2, n_params) that chose this step's actions and their forward pass;
+            it is the teacher's own when those are the tested actor's and no trial was blind, and is then reused.
+        blind: (B,) bool, the trials whose actor saw φ̃_v := 0 this step.
+    """
+    tested = evaluated_theta(cfg, state)
+    if tested is acting and not blind.any():
+        teacher = acting_fwd.probs
+    else:
+        teacher = actor_forward(cfg.actor, tested, phi_v, phi_p).probs
+    return teacher, dark_forward(cfg, state, phi_p)
 
 
 def distillation_kl(teacher: Tensor, student: Tensor) -> Tensor:

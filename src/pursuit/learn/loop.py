@@ -18,8 +18,8 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
-from pursuit.control.dark import dark_forward, distil_step, distillation_kl
-from pursuit.control.nac import NacConfig, NacState, entropy_step, evaluated_theta, init_nac, nac_update
+from pursuit.control.dark import distil_step, distillation_kl, teacher_and_dark_forward
+from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
 from pursuit.control.policy import PROPRIO_LAYERS, ActorLayout, actor_forward, entropy, entropy_gradient, log_prob_gradient, sample_actions
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
@@ -260,10 +260,7 @@ def learner_decide(
         "phi_v_z_rms": phi_v.square().mean(-1).sqrt(),
     }
     if dark and learn and act:  # the teacher is the tested actor on the real φ̃_v, also on the blind steps
-        tested = evaluated_theta(cfg.controller, nac)
-        same = tested is acting and not blind.any()  # then the acting pass was the teacher's: not computed twice
-        teacher = fwd.probs if same else actor_forward(cfg.controller.actor, tested, phi_v, phi_p).probs
-        dark_fwd = dark_forward(cfg.controller, nac, phi_p)
+        teacher, dark_fwd = teacher_and_dark_forward(cfg.controller, nac, acting, fwd, phi_v, phi_p, blind)
         controller_diag["dark_kl"] = distillation_kl(teacher, dark_fwd.probs)
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
                         {**enc.diagnostics, **diag, **controller_diag})
