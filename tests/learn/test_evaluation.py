@@ -390,3 +390,30 @@ def test_the_dark_test_of_a_run_with_a_dark_policy_can_use_the_shared_actor():
         world.close()
     assert (with_dark[1], shared[1], plain[1]) == ("dark_policy", "shared_eq10", "shared_eq10")
     assert shared[0] == plain[0] and with_dark[0] != plain[0]
+
+
+def test_the_references_in_the_dark_are_the_fitted_actors_not_the_runs_policy_for_the_dark():
+    """A run with a policy for the dark gets the same supervised and distilled P references as the same learner
+    without one: a fitted actor replaces θ, so θ_D must not act for it in the dark."""
+    from dataclasses import replace
+
+    from pursuit.learn.references import SupervisedConfig
+    from pursuit.world.scene import World
+
+    cfg = short_config()
+    lcfg = cfg.learner
+    dark = replace(lcfg, controller=replace(lcfg.controller, dark_policy_step=0.05))
+    learner = init_learner(dark, 0)
+    learner = replace(learner, nac=replace(learner.nac, dark_theta=learner.nac.dark_theta + 0.5))  # acts differently
+    ecfg = ev.EvalConfig(n_trajectories=1, length_it=15)
+    world = World(cfg.world, seed=0)
+    try:
+        def references(run_cfg):
+            return ev.reference_rmses(world, ev.frozen_learner_config(run_cfg), learner, ecfg, ev.test_cases(ecfg, world),
+                                      ("sampled",), scfg=SupervisedConfig(n_trajectories=1, length_it=15, epochs=2))
+
+        with_dark, plain = references(dark), references(lcfg)
+    finally:
+        world.close()
+    for name in ("supervised_proprio/sampled", "distilled_proprio/sampled", "supervised/sampled", "oracle"):
+        assert with_dark[name]["per_trajectory"] == plain[name]["per_trajectory"], name

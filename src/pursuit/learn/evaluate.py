@@ -192,7 +192,7 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     every mode, on the same trajectories
     (:mod:`pursuit.learn.references`)."""
     if ecfg.shared_actor_in_the_dark:  # the test as if the run had no policy for the dark (control/dark.py)
-        cfg = replace(cfg, controller=replace(cfg.controller, dark_policy_step=0.0, dark_policy_drives_blind=False))
+        cfg = without_dark_policy(cfg)
     frozen = frozen_learner_config(cfg)
     learner = learner if ecfg.online_actor else evaluated_learner(cfg, learner)
     cases = test_cases(ecfg, world)
@@ -207,6 +207,11 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
     if "proprio" in conditions:  # which network the proprioception-only test drove (control/dark.py)
         out["proprio_actor"] = "dark_policy" if cfg.controller.dark_policy_step > 0 else "shared_eq10"
     return out
+
+
+def without_dark_policy(cfg: LearnerConfig) -> LearnerConfig:
+    """``cfg`` without a policy for the dark (control/dark.py): Eq. 10's shared actor θ acts in every condition."""
+    return replace(cfg, controller=replace(cfg.controller, dark_policy_step=0.0, dark_policy_drives_blind=False))
 
 
 def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, ecfg: EvalConfig, cases: list,
@@ -226,13 +231,14 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
     # the tested actor's sighted probabilities instead, what a dark policy could learn from the robot's own behaviour
     blind = replace(data, phi_v=torch.zeros_like(data.phi_v))
     sighted = policy_probs(frozen.controller.actor, learner.nac.theta, data)
+    shared = without_dark_policy(frozen)  # a fitted actor is θ; a run's θ_D must not stand in for it in the dark
     for name, samples, condition, soft in (("supervised", data, "vision_proprio", None),
                                            ("supervised_proprio", blind, "proprio", None),
                                            ("distilled_proprio", blind, "proprio", sighted)):
         theta, out[f"{name}_fit"] = fit_supervised_actor(frozen.controller.actor, samples, scfg, soft)
         supervised = with_actor(learner, theta)
         for mode in modes:
-            out[f"{name}/{mode}"] = _tracked(world, frozen, supervised, cases, condition, mode, ecfg, progress,
+            out[f"{name}/{mode}"] = _tracked(world, shared, supervised, cases, condition, mode, ecfg, progress,
                                              f"{name}/{mode}")
     return out
 
