@@ -189,6 +189,8 @@ def _add_analysis_commands(sub) -> None:
                    "of its moving average θ̄ (runs with learner.controller.actor_average_half_life > 0)")
     p.add_argument("--shared-actor-in-the-dark", action="store_true", help="test proprioception alone with Eq. 10's "
                    "shared actor even where the run learnt a policy for the dark (learner.controller.dark_policy_step)")
+    p.add_argument("--vision-reference", action="store_true", help="the references also fit the supervised actor "
+                   "to the vision-only test's inputs (the arm read as parked): the limit of vision alone")
     p.add_argument("--modes", default="sampled,greedy", help="action selection: sampled, greedy or both")
     p.add_argument("--conditions", default="vision_proprio,vision,proprio", help="test conditions to run")
     p.add_argument("--out-file", help="write the JSON here (default RUN/evaluation.json)")

@@ -198,7 +198,7 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
     torch.set_num_threads(cfg.train.threads)  # as training does: parallel evaluations must not oversubscribe
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed,
                       sampling_draw=args.sampling_draw, online_actor=args.online_actor,
-                      shared_actor_in_the_dark=args.shared_actor_in_the_dark)
+                      shared_actor_in_the_dark=args.shared_actor_in_the_dark, vision_reference=args.vision_reference)
     modes = tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
         raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
@@ -227,6 +227,7 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
                                            "test_seed": ecfg.test_seed, "sampling_draw": ecfg.sampling_draw,
                                            "online_actor": ecfg.online_actor,
                                            "shared_actor_in_the_dark": ecfg.shared_actor_in_the_dark,
+                                           "vision_reference": ecfg.vision_reference,
                                            "world_overrides": args.world_overrides},
            "checkpoints": results}
     out_file.write_text(json.dumps(out, indent=2))

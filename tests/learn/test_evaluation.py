@@ -175,13 +175,15 @@ def test_evaluate_command(tmp_path, capsys):
         assert len(ck["40"][key]["per_trajectory"]) == 2 and np.isfinite(ck["40"][key]["mean"])
     # another draw of the sampled actions: the same trajectories, so greedy is unchanged and sampled is not
     assert main(["evaluate", str(run), "--trajectories", "2", "--length", "12", "--no-untrained", "--conditions",
-                 "vision_proprio", "--sampling-draw", "1", "--shared-actor-in-the-dark",
+                 "vision_proprio", "--sampling-draw", "1", "--shared-actor-in-the-dark", "--vision-reference",
                  "--out-file", str(tmp_path / "draw1.json")]) == 0
     assert "feedback / feedforward pan" in capsys.readouterr().out  # the gain's split, printed beside the RMSE
     draw = json.loads((tmp_path / "draw1.json").read_text())
     assert draw["protocol"]["sampling_draw"] == 1 and out["protocol"]["sampling_draw"] == 0
     assert draw["protocol"]["shared_actor_in_the_dark"] and not out["protocol"]["shared_actor_in_the_dark"]
     again = draw["checkpoints"]["40"]
+    assert draw["protocol"]["vision_reference"] and "supervised_vision/greedy" in again
+    assert "supervised_vision/greedy" not in ck["40"]
     assert again["vision_proprio/greedy"] == ck["40"]["vision_proprio/greedy"]
     assert again["still_eye"] == ck["40"]["still_eye"]
     assert again["vision_proprio/sampled"]["per_trajectory"] != ck["40"]["vision_proprio/sampled"]["per_trajectory"]
@@ -392,12 +394,15 @@ def test_the_dark_test_of_a_run_with_a_dark_policy_can_use_the_shared_actor():
     assert shared[0] == plain[0] and with_dark[0] != plain[0]
 
 
-def test_the_references_in_the_dark_are_the_fitted_actors_not_the_runs_policy_for_the_dark():
+def test_the_references_in_the_dark_are_the_fitted_actors_not_the_runs_policy_for_the_dark(monkeypatch):
     """A run with a policy for the dark gets the same supervised and distilled P references as the same learner
-    without one: a fitted actor replaces θ, so θ_D must not act for it in the dark."""
+    without one: a fitted actor replaces θ, so θ_D must not act for it in the dark. ``vision_reference`` adds a
+    supervised actor fitted and tested with the arm read as parked (its recording is not the V+P one)."""
     from dataclasses import replace
 
-    from pursuit.learn.references import SupervisedConfig
+    import pursuit.learn.references as refs
+    from pursuit.learn.references import SupervisedConfig, record
+    from pursuit.senses.proprio import read_arm_as_parked
     from pursuit.world.scene import World
 
     cfg = short_config()
@@ -408,12 +413,25 @@ def test_the_references_in_the_dark_are_the_fitted_actors_not_the_runs_policy_fo
     ecfg = ev.EvalConfig(n_trajectories=1, length_it=15)
     world = World(cfg.world, seed=0)
     try:
-        def references(run_cfg):
-            return ev.reference_rmses(world, ev.frozen_learner_config(run_cfg), learner, ecfg, ev.test_cases(ecfg, world),
-                                      ("sampled",), scfg=SupervisedConfig(n_trajectories=1, length_it=15, epochs=2))
+        def references(run_cfg, **kw):
+            return ev.reference_rmses(world, ev.frozen_learner_config(run_cfg), learner, replace(ecfg, **kw),
+                                      ev.test_cases(ecfg, world), ("sampled",),
+                                      scfg=SupervisedConfig(n_trajectories=1, length_it=15, epochs=2))
 
-        with_dark, plain = references(dark), references(lcfg)
+        with_dark, plain = references(dark, vision_reference=True), references(lcfg)
+        inputs = {False: [], True: []}  # what the frozen learner was given while recording, arm real or parked
+        for parked in inputs:
+            def capture(cfg, st, windows, proprio, *a, _to=inputs[parked], **kw):
+                _to.append(proprio.clone())
+                return learner_step(cfg, st, windows, proprio, *a, **kw)
+
+            monkeypatch.setattr(refs, "learner_step", capture)
+            record(world, ev.frozen_learner_config(lcfg), learner, ev.test_cases(ecfg, world), 0.3, 7, arm_parked=parked)
     finally:
         world.close()
     for name in ("supervised_proprio/sampled", "distilled_proprio/sampled", "supervised/sampled", "oracle"):
         assert with_dark[name]["per_trajectory"] == plain[name]["per_trajectory"], name
+    assert np.isfinite(with_dark["supervised_vision/sampled"]["mean"]) and "supervised_vision/sampled" not in plain
+    rest = np.asarray(cfg.world.arm_rest.pose_deg, np.float32)
+    assert torch.equal(inputs[True][0], torch.from_numpy(read_arm_as_parked(inputs[False][0].numpy(), rest)))
+    assert not torch.equal(inputs[True][0], inputs[False][0])

@@ -53,6 +53,8 @@ class EvalConfig(Validated):
                                "θ̄ (runs with controller.actor_average_half_life > 0; the same actor otherwise)")
     shared_actor_in_the_dark: bool = param(False, doc="test proprioception alone with Eq. 10's shared actor even where "
                                            "the run learnt a policy for the dark (controller.dark_policy_step > 0)")
+    vision_reference: bool = param(False, doc="the references also fit the supervised actor to the vision-only "
+                                   "test's inputs (the arm read as parked) and test it there: the limit of vision alone")
 
 
 @dataclass(frozen=True)
@@ -232,9 +234,12 @@ def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, 
     blind = replace(data, phi_v=torch.zeros_like(data.phi_v))
     sighted = policy_probs(frozen.controller.actor, learner.nac.theta, data)
     shared = without_dark_policy(frozen)  # a fitted actor is θ; a run's θ_D must not stand in for it in the dark
-    for name, samples, condition, soft in (("supervised", data, "vision_proprio", None),
-                                           ("supervised_proprio", blind, "proprio", None),
-                                           ("distilled_proprio", blind, "proprio", sighted)):
+    fits = [("supervised", data, "vision_proprio", None), ("supervised_proprio", blind, "proprio", None),
+            ("distilled_proprio", blind, "proprio", sighted)]
+    if ecfg.vision_reference:  # recorded as the V test runs: the same trajectories with the arm read as parked
+        parked = record(world, frozen, learner, train_cases, scfg.explore, scfg.seed, arm_parked=True)
+        fits.append(("supervised_vision", parked, "vision", None))
+    for name, samples, condition, soft in fits:
         theta, out[f"{name}_fit"] = fit_supervised_actor(frozen.controller.actor, samples, scfg, soft)
         supervised = with_actor(learner, theta)
         for mode in modes:

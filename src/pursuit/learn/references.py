@@ -28,6 +28,7 @@ from pursuit.config import Validated, param
 from pursuit.control.policy import ActorConfig, ActorLayout, init_actor
 from pursuit.learn.loop import ACCELERATIONS, LearnerConfig, LearnerState, learner_step, observation_tensors
 from pursuit.rng import numpy_stream, torch_stream
+from pursuit.senses.proprio import read_arm_as_parked
 from pursuit.world.scene import WorldStep
 
 
@@ -61,10 +62,13 @@ class Recording:
     reward: Tensor | None = None  # (N,) r(t) (Eq. 11), which measures the same slip
 
 
-def record(world, cfg: LearnerConfig, learner: LearnerState, cases, explore: float, seed: int) -> Recording:
+def record(world, cfg: LearnerConfig, learner: LearnerState, cases, explore: float, seed: int,
+           arm_parked: bool = False) -> Recording:
     """Drive ``cases`` (test-like trajectories) with the oracle plus ``explore`` random actions, the learner frozen
-    (``cfg`` must be the frozen config), and keep what the actor would see at every step."""
+    (``cfg`` must be the frozen config), and keep what the actor would see at every step; with ``arm_parked``, what
+    it sees in the vision-only test (the arm read as parked, :func:`pursuit.senses.proprio.read_arm_as_parked`)."""
     rng = numpy_stream(seed, "reference.explore")
+    rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     rows: dict[str, list] = {"phi_v": [], "phi_p": [], "oracle": [], "ideal": [], "reward": []}
     n_visual = cfg.controller.actor.n_visual
     for case in cases:
@@ -72,6 +76,8 @@ def record(world, cfg: LearnerConfig, learner: LearnerState, cases, explore: flo
         step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
         for _ in range(len(case.arm_deg) - 1):
             windows, proprio, reset = observation_tensors([step])
+            if arm_parked:
+                proprio = torch.from_numpy(read_arm_as_parked(proprio.numpy(), rest))
             decision, st = learner_step(cfg, st, windows, proprio, reset, learn=False)
             oracle = oracle_actions(step)
             if not step.reset:
