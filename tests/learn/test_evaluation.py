@@ -309,8 +309,9 @@ def test_the_policy_for_the_dark_learns_beside_the_actor_and_acts_only_in_the_da
     import pursuit.learn.loop as loop
     from pursuit.control.dark import dark_forward
 
-    real = loop.feat.normalise  # past the warm-up, where φ̃_v is 0 and the teacher equals the dark policy
-    monkeypatch.setattr(loop.feat, "normalise", lambda vcfg, norm, phi_v: real(vcfg, norm, phi_v) + phi_v / 10)
+    real = loop.feat.normalise  # past the warm-up, where φ̃_v is 0 and the teacher equals the dark policy; the
+    # offset makes the visual pathway's share of the logits large enough (KL ~2e-3) to stand clear of round-off
+    monkeypatch.setattr(loop.feat, "normalise", lambda vcfg, norm, phi_v: real(vcfg, norm, phi_v) + 1 + phi_v / 10)
     lcfg = short_config().learner
     dark_cfg = replace(lcfg, controller=replace(lcfg.controller, dark_policy_step=0.05))
     windows = torch.rand(1, 2, 55, 55, generator=torch.Generator().manual_seed(1))
@@ -327,7 +328,7 @@ def test_the_policy_for_the_dark_learns_beside_the_actor_and_acts_only_in_the_da
         assert torch.equal(getattr(plain.nac, name), getattr(dark.nac, name)), name
     assert torch.equal(plain.nac.dark_theta, init_learner(lcfg, 0).nac.dark_theta)
     assert not torch.equal(dark.nac.dark_theta, plain.nac.dark_theta)
-    assert float(dark_decision.diagnostics["dark_kl"][0]) > 0  # the teacher sees phi_v, the dark policy does not
+    assert float(dark_decision.diagnostics["dark_kl"][0]) > 1e-4  # the teacher sees phi_v, the dark policy does not
 
     proprio = torch.randn(1, 16, generator=torch.Generator().manual_seed(3))
     blind, after = learner_step(dark_cfg, dark, windows, proprio, torch.tensor([False]), learn=False, visual_off=True)
