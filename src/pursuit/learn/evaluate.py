@@ -31,9 +31,16 @@ from pursuit.learn.loop import (
     observation_tensors,
 )
 from pursuit.learn.metrics import closed_loop_gain
-from pursuit.learn.references import SupervisedConfig, fit_supervised_actor, oracle_actions, policy_probs, record, with_actor
+from pursuit.learn.references import (
+    SupervisedConfig,
+    fit_supervised_actor,
+    oracle_actions,
+    policy_probs,
+    record,
+    vision_only_readings,
+    with_actor,
+)
 from pursuit.rng import derived_seed, numpy_stream, torch_stream
-from pursuit.senses.proprio import read_arm_as_parked
 from pursuit.world.scene import World
 from pursuit.world.trajectory import babble_trajectory
 
@@ -96,7 +103,6 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     include ``expected`` (T, 2), the policy's expected acceleration (deg/sample²), ``ideal`` (T, 2), the slip
     just seen (deg/sample), from which :func:`controller_summary` measures the gain as training does, and
     ``logit_sd`` (T, 2), the logit SD that the visual and the proprioceptive pathway contribute."""
-    rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
     target, eye, gaze, frames, expected, ideal, logit_sd = [], [], [], [], [], [], []
@@ -105,7 +111,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
             frames.append(np.clip(step.fine * 255 + 0.5, 0, 255).astype(np.uint8))
         windows, proprio, reset = observation_tensors([step])
         if condition == "vision":
-            proprio = torch.from_numpy(read_arm_as_parked(proprio.numpy(), rest))
+            proprio = vision_only_readings(world, proprio)
         if oracle:
             step = world.step(oracle_actions(step))
         else:

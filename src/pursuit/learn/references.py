@@ -62,13 +62,18 @@ class Recording:
     reward: Tensor | None = None  # (N,) r(t) (Eq. 11), which measures the same slip
 
 
+def vision_only_readings(world, proprio: Tensor) -> Tensor:
+    """The readings (B, 16) as the vision-only test gives them: the arm read as parked at the world's rest pose
+    (:func:`pursuit.senses.proprio.read_arm_as_parked`), the eye's real."""
+    return torch.from_numpy(read_arm_as_parked(proprio.numpy(), world.cfg.arm_rest.pose_deg))
+
+
 def record(world, cfg: LearnerConfig, learner: LearnerState, cases, explore: float, seed: int,
            arm_parked: bool = False) -> Recording:
     """Drive ``cases`` (test-like trajectories) with the oracle plus ``explore`` random actions, the learner frozen
     (``cfg`` must be the frozen config), and keep what the actor would see at every step; with ``arm_parked``, what
-    it sees in the vision-only test (the arm read as parked, :func:`pursuit.senses.proprio.read_arm_as_parked`)."""
+    it sees in the vision-only test (:func:`vision_only_readings`)."""
     rng = numpy_stream(seed, "reference.explore")
-    rest = np.asarray(world.cfg.arm_rest.pose_deg, np.float32)
     rows: dict[str, list] = {"phi_v": [], "phi_p": [], "oracle": [], "ideal": [], "reward": []}
     n_visual = cfg.controller.actor.n_visual
     for case in cases:
@@ -77,7 +82,7 @@ def record(world, cfg: LearnerConfig, learner: LearnerState, cases, explore: flo
         for _ in range(len(case.arm_deg) - 1):
             windows, proprio, reset = observation_tensors([step])
             if arm_parked:
-                proprio = torch.from_numpy(read_arm_as_parked(proprio.numpy(), rest))
+                proprio = vision_only_readings(world, proprio)
             decision, st = learner_step(cfg, st, windows, proprio, reset, learn=False)
             oracle = oracle_actions(step)
             if not step.reset:
