@@ -67,3 +67,14 @@ def distil_step(cfg: NacConfig, state: NacState, fwd: ActorForward, teacher: Ten
     grad = backprop_logits(cfg.actor, state.dark_theta, fwd, (teacher - fwd.probs) / cfg.actor.temperature)
     step = cfg.dark_policy_step * allowed.to(grad.dtype)
     return replace(state, dark_theta=state.dark_theta + step[:, None, None] * grad)
+
+
+def truncated_importance_weight(target: Tensor, behaviour: Tensor, actions: Tensor, clip: float) -> Tensor:
+    """Per-axis importance weights min(c, π_θ(a_k | s) / π_θD(a_k | s)) (B, 2) of the actions (B, 2) int64 that θ_D
+    chose, from θ's ``target`` and θ_D's ``behaviour`` probabilities (B, 2, 11) (``controller.blind_off_policy_clip``
+    = c; docs/controller.md, "θ learns from the blind steps off-policy"). Truncation at c bounds the variance, as in
+    Retrace and V-trace (Munos et al. 2016, Espeholt et al. 2018), at the price of a bias towards the behaviour's
+    value; per axis, not the joint ratio of the product policy, for the same reason."""
+    index = actions[..., None]
+    ratio = target.gather(-1, index).squeeze(-1) / behaviour.gather(-1, index).squeeze(-1).clamp_min(1e-12)
+    return ratio.clamp_max(clip)

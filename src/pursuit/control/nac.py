@@ -70,8 +70,15 @@ class NacConfig(Validated):
     dark_policy_drives_blind: bool = param(False, doc="on the blind steps of visual_dropout the policy for the dark acts "
                                            "(it learns on the states it reaches itself, as in the dark test) and "
                                            "theta does not learn from them; false: theta acts on every step")
+    blind_off_policy_clip: float = param(0.0, low=0.0, doc="with dark_policy_drives_blind, theta also learns from the "
+                                         "blind steps that the policy for the dark drove, off-policy: its psi times "
+                                         "the per-axis importance weight pi_theta / pi_dark, truncated at this value "
+                                         "(control/dark.py); 0: theta does not learn from them")
 
     def _check(self) -> None:
+        if self.blind_off_policy_clip > 0 and not self.dark_policy_drives_blind:
+            raise ConfigError("blind_off_policy_clip > 0 needs dark_policy_drives_blind = true: only then are there "
+                              "steps that another policy drove for theta to learn from off-policy")
         if self.dark_policy_drives_blind and (self.dark_policy_step == 0 or self.visual_dropout == 0):
             raise ConfigError("dark_policy_drives_blind = true needs dark_policy_step > 0 (a policy for the dark that "
                               "learns) and visual_dropout > 0 (blind steps for it to drive)")

@@ -18,9 +18,14 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
+from pursuit.control.blind import actor_learning
 from pursuit.control.dark import distil_step, distillation_kl, teacher_and_dark_forward
-from pursuit.control.nac import NacConfig, NacState, entropy_step, init_nac, nac_update
-from pursuit.control.policy import PROPRIO_LAYERS, ActorLayout, actor_forward, entropy, entropy_gradient, log_prob_gradient, sample_actions
+from pursuit.control.nac import NacConfig, NacState, init_nac, nac_update
+from pursuit.control.policy import (
+    actor_forward,
+    entropy,
+    sample_actions,
+)
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.pathway import (
@@ -249,6 +254,8 @@ def learner_decide(
     dark_acts = (blind & cfg.controller.dark_policy_drives_blind) | visual_off if dark else torch.zeros_like(blind)
     acting = torch.where(dark_acts[:, None, None], nac.dark_theta, nac.theta) if dark_acts.any() else nac.theta
     fwd = actor_forward(cfg.controller.actor, acting, actor_phi_v, phi_p)  # θ_D sees φ̃_v = 0 where it acts
+    # θ's own policy where θ_D acted: its entropy for the diagnostics, its ψ for ``blind_off_policy_clip``
+    own_fwd = actor_forward(cfg.controller.actor, nac.theta, actor_phi_v, phi_p) if learn and act and dark_acts.any() else fwd
     if act:  # each trial draws from its own (CPU) stream, so a trial's actions do not depend on the others
         probs = fwd.probs.cpu()
         actions = torch.cat([sample_actions(probs[i:i + 1], gen, greedy=greedy) for i, gen in enumerate(st.policy_gens)])
@@ -259,6 +266,8 @@ def learner_decide(
         "logit_sd_proprio": fwd.logits_proprio.std(-1).mean(-1),
         "phi_v_z_rms": phi_v.square().mean(-1).sqrt(),
     }
+    if dark:  # the entropy of θ itself; the logged entropy_pan/tilt are of the acting policy, θ_D on its steps
+        controller_diag["theta_entropy"] = entropy(own_fwd.probs).mean(-1)
     if dark and learn and act:  # the teacher is the tested actor on the real φ̃_v, also on the blind steps
         teacher, dark_fwd = teacher_and_dark_forward(cfg.controller, nac, acting, fwd, phi_v, phi_p, blind)
         controller_diag["dark_kl"] = distillation_kl(teacher, dark_fwd.probs)
@@ -267,13 +276,8 @@ def learner_decide(
 
     def finish() -> LearnerState:
         new_nac, psi = nac, st.psi_prev
-        if act and learn:  # ψ := 0 where θ_D acted: the advantage fit and the vanilla rule skip those steps
-            psi = _learning_pathways(cfg, log_prob_gradient(cfg.controller.actor, nac.theta, fwd, actions.to(dev)), blind)
-            if dark_acts.any():
-                psi = torch.where(dark_acts[:, None, None], torch.zeros_like(psi), psi)
-            if cfg.controller.entropy_bonus > 0:
-                grad = _learning_pathways(cfg, entropy_gradient(cfg.controller.actor, nac.theta, fwd), blind)
-                new_nac = entropy_step(cfg.controller, nac, grad, enc.valid & ~dark_acts)
+        if act and learn:
+            psi, new_nac = actor_learning(cfg.controller, nac, fwd, own_fwd, actions.to(dev), blind, dark_acts, enc.valid)
             if dark:
                 new_nac = distil_step(cfg.controller, new_nac, dark_fwd, teacher, enc.valid)
         return LearnerState(learn_encoder(), new_nac, visual_norm, proprio_norm, features, psi,
@@ -292,16 +296,6 @@ def _actor_visual_input(cfg: LearnerConfig, st: LearnerState, phi_v: Tensor, tra
         return phi_v, torch.zeros(len(phi_v), dtype=torch.bool, device=phi_v.device)
     blind = torch.cat([torch.rand(1, generator=gen) < rate for gen in st.policy_gens]).to(phi_v.device)
     return torch.where(blind[:, None], torch.zeros_like(phi_v), phi_v), blind
-
-
-def _learning_pathways(cfg: LearnerConfig, grad: Tensor, blind: Tensor) -> Tensor:
-    """An actor gradient (B, 2, n_params) with the proprioceptive pathway's entries zeroed on the trials that see
-    this step, when ``controller.proprio_learns_blind_only`` (docs/controller.md, "Two roles, one pathway");
-    unchanged otherwise."""
-    if not cfg.controller.proprio_learns_blind_only:
-        return grad
-    sighted_proprio = (~blind)[:, None, None] & ActorLayout.of(cfg.controller.actor).mask(PROPRIO_LAYERS).to(grad.device)
-    return torch.where(sighted_proprio, torch.zeros_like(grad), grad)
 
 
 def check_finite(cfg: TrainConfig, st: LearnerState, decision: Decision) -> str | None:
