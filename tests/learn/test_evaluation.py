@@ -35,7 +35,9 @@ def test_conditions_remove_what_they_claim(tmp_path, monkeypatch):
             seen.clear()
             res = ev.run_case(world, ev.frozen_learner_config(cfg.learner), learner, case, condition, False, 0)
             assert np.isfinite(res["rmse"]) and res["target"].shape == (5, 2)
-            assert res["expected"].shape == res["ideal"].shape == res["logit_sd"].shape == (5, 2)  # for the gain
+            assert res["expected"].shape == res["ideal"].shape == res["logit_sd"].shape == res["entropy"].shape == (5, 2)
+            assert (res["entropy"] >= 0).all() and (res["entropy"] <= np.log(11) + 1e-5).all()  # nats of 11 actions
+            assert ev.controller_summary([res])["entropy"] == pytest.approx(res["entropy"].mean())
             for k, (proprio, kw) in enumerate(seen):
                 assert kw["learn"] is False
                 assert kw["visual_off"] == (condition == "proprio")

@@ -20,7 +20,7 @@ from pursuit.learn.metrics import MetricsSink
 
 WINDOW_KEYS = ("rmse", "rmse_still_eye", "gain_pan", "gain_tilt", "gain_corr_pan", "gain_corr_tilt", "entropy_pan",
                "entropy_tilt", "pmax", "logit_sd_visual", "logit_sd_proprio", "td_error_sq", "advantage_residual_sq",
-               "phi_v_z_rms", "at_velocity_limit", "dark_kl")
+               "phi_v_z_rms", "at_velocity_limit", "dark_kl", "theta_entropy")
 
 
 def window_table(run_dir: str | Path) -> list[dict]:
@@ -96,6 +96,8 @@ def plot_windows(rows: list[dict], path: Path) -> Path:
     ax[2].plot(it, col["pmax"], label="top-action probability")
     if np.isfinite(col["dark_kl"]).any():  # controller.dark_policy_step > 0
         ax[2].plot(it, col["dark_kl"], label="dark policy's KL from the sighted")
+    if np.isfinite(col["theta_entropy"]).any():  # the entropy of θ itself where θ_D drives the blind steps
+        ax[2].plot(it, col["theta_entropy"], label="entropy of theta (mean of the axes)")
     ax[2].set(title="policy (ln 11 = 2.40 nats)")
     ax[3].semilogy(it, col["logit_sd_visual"], label="visual pathway")
     ax[3].semilogy(it, col["logit_sd_proprio"], label="proprioceptive pathway")

@@ -22,6 +22,7 @@ import torch
 
 from pursuit.config import Validated, param
 from pursuit.control.nac import evaluated_theta
+from pursuit.control.policy import entropy
 from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.learn.loop import (
     ACCELERATIONS,
@@ -102,10 +103,11 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     (:func:`pursuit.learn.references.oracle_actions`) instead of the learner's. When the learner acts, the traces
     include ``expected`` (T, 2), the policy's expected acceleration (deg/sample²), ``ideal`` (T, 2), the slip
     just seen (deg/sample), from which :func:`controller_summary` measures the gain as training does, and
-    ``logit_sd`` (T, 2), the logit SD that the visual and the proprioceptive pathway contribute."""
+    ``logit_sd`` (T, 2), the logit SD that the visual and the proprioceptive pathway contribute, and ``entropy``
+    (T, 2), the policy's entropy per axis (nats)."""
     learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
-    target, eye, gaze, frames, expected, ideal, logit_sd = [], [], [], [], [], [], []
+    target, eye, gaze, frames, expected, ideal, logit_sd, entropies = [], [], [], [], [], [], [], []
     for _ in range(len(case.arm_deg) - 1):
         if keep_frames:
             frames.append(np.clip(step.fine * 255 + 0.5, 0, 255).astype(np.uint8))
@@ -121,6 +123,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
                 expected.append((decision.probs[0].double().cpu().numpy() * ACCELERATIONS).sum(-1))
                 ideal.append(step.foveated_slip_deg())
                 logit_sd.append([float(decision.diagnostics[f"logit_sd_{k}"][0]) for k in ("visual", "proprio")])
+                entropies.append(entropy(decision.probs[:1].cpu())[0].numpy())
             step = world.step(decision.actions[0])
         target.append(step.target_velocity_deg)
         eye.append(step.eye_velocity_deg)
@@ -131,6 +134,7 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
            "gaze_on_palm": np.asarray(gaze)}
     if expected:
         out["expected"], out["ideal"], out["logit_sd"] = np.asarray(expected), np.asarray(ideal), np.asarray(logit_sd)
+        out["entropy"] = np.asarray(entropies)
     if keep_frames:
         out["frames"] = np.stack(frames)
     return out
@@ -140,7 +144,8 @@ def controller_summary(rows: list[dict]) -> dict[str, float]:
     """Closed-loop gain and correlation per axis over the traces of :func:`run_case` (pooled over trajectories):
     the slope of the policy's expected acceleration on the ideal one, as training logs it
     (:func:`pursuit.learn.metrics.closed_loop_gain`), and the mean logit SD of each pathway (``logit_sd_visual``,
-    ``logit_sd_proprio``); empty when no learner acted.
+    ``logit_sd_proprio``), and with it the mean policy entropy (``entropy``, nats per axis); empty when no learner
+    acted.
 
     Beside it, the split of the expected acceleration into feedback and feedforward (``gain_feedback_<axis>``,
     ``gain_feedforward_<axis>``): the coefficients of a joint least-squares fit on the slip just seen and on the
@@ -152,6 +157,8 @@ def controller_summary(rows: list[dict]) -> dict[str, float]:
     expected, ideal = (np.concatenate([r[k] for r in rows]) for k in ("expected", "ideal"))
     logit_sd = np.concatenate([r["logit_sd"] for r in rows]).mean(0)
     out = {"logit_sd_visual": float(logit_sd[0]), "logit_sd_proprio": float(logit_sd[1])}
+    if "entropy" in rows[0]:
+        out["entropy"] = float(np.concatenate([r["entropy"] for r in rows]).mean())
     for axis, name in enumerate(("pan", "tilt")):
         e, i = expected[:, axis], ideal[:, axis]
         moments = {"ideal": i.mean(), "expected": e.mean(), "ideal_sq": (i * i).mean(), "expected_sq": (e * e).mean(),
