@@ -266,9 +266,9 @@ def learner_decide(
         "logit_sd_proprio": fwd.logits_proprio.std(-1).mean(-1),
         "phi_v_z_rms": phi_v.square().mean(-1).sqrt(),
     }
-    if dark:  # the entropy of θ itself; the logged entropy_pan/tilt are of the acting policy, θ_D on its steps
-        controller_diag["theta_entropy"] = entropy(own_fwd.probs).mean(-1)
     if dark and learn and act:  # the teacher is the tested actor on the real φ̃_v, also on the blind steps
+        # the entropy of θ itself: the logged entropy_pan/tilt are the acting policy's, θ_D's where it drives
+        controller_diag["theta_entropy"] = entropy(own_fwd.probs).mean(-1)
         teacher, dark_fwd = teacher_and_dark_forward(cfg.controller, nac, acting, fwd, phi_v, phi_p, blind)
         controller_diag["dark_kl"] = distillation_kl(teacher, dark_fwd.probs)
     decision = Decision(actions.numpy(), enc.reward, fwd.probs, diag["td_error"], enc.phi_v,
