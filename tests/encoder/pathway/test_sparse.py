@@ -21,6 +21,28 @@ def test_reconstruction_error_decreases_with_atoms():
     assert errs[-1] < errs[0] < 2.0
 
 
+def _matching_pursuit_as_first_written(dictionary, x, n_active):
+    """The form that :func:`sc.matching_pursuit` replaced (element-wise gathers, a new ``a`` per step)."""
+    c = x @ dictionary
+    gram = dictionary.transpose(1, 2) @ dictionary
+    a = torch.zeros_like(c)
+    for _ in range(n_active):
+        j = c.abs().argmax(-1, keepdim=True)
+        cj = c.gather(-1, j)
+        a = a.scatter_add(-1, j, cj)
+        c = c - cj * torch.gather(gram, 1, j.expand(-1, -1, gram.shape[-1]))
+    return a
+
+
+def test_matching_pursuit_equals_its_first_form_bit_for_bit_also_when_an_atom_is_picked_twice():
+    g = torch.Generator().manual_seed(3)
+    for n_atoms, n_active in ((256, 10), (8, 12)):  # 12 picks of 8 atoms: repeats are certain
+        d = torch.rand(2, 200, n_atoms, generator=g) - 0.5
+        d = d / d.norm(dim=1, keepdim=True)
+        x = torch.randn(2, 37, 200, generator=g)
+        assert torch.equal(sc.matching_pursuit(d, x, n_active), _matching_pursuit_as_first_written(d, x, n_active))
+
+
 def test_step_shapes_unit_columns_and_learning():
     g = torch.Generator().manual_seed(1)
     cfg = sc.SparseConfig(n_atoms=32, lr=0.2)
