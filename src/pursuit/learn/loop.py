@@ -21,11 +21,7 @@ from pursuit.config import ConfigError, Validated, param
 from pursuit.control.blind import actor_learning
 from pursuit.control.dark import distil_step, distillation_kl, teacher_and_dark_forward
 from pursuit.control.nac import NacConfig, NacState, init_nac, nac_update
-from pursuit.control.policy import (
-    actor_forward,
-    entropy,
-    sample_actions,
-)
+from pursuit.control.policy import actor_forward, entropy, sample_actions
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.pathway import (
