@@ -59,3 +59,14 @@ def test_theta_learns_from_the_blind_steps_with_the_weighted_psi_of_its_own_poli
                                -(own.probs * own.probs.log()).sum(-1).mean(-1))
     with pytest.raises(ConfigError, match="blind_off_policy_clip"):
         replace(cfg.controller, dark_policy_drives_blind=False)
+
+
+def test_the_shared_actor_of_a_run_whose_theta_learnt_off_policy_is_a_valid_config():
+    """The references and ``--shared-actor-in-the-dark`` test θ without θ_D: every option that needs θ_D is off."""
+    from pursuit.learn.evaluate import without_dark_policy
+
+    lcfg = short_config().learner
+    run = replace(lcfg, controller=replace(lcfg.controller, visual_dropout=0.5, dark_policy_step=0.003,
+                                           dark_policy_drives_blind=True, blind_off_policy_clip=1.0))
+    shared = without_dark_policy(run)
+    assert shared.controller == replace(lcfg.controller, visual_dropout=0.5)

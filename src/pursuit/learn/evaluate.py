@@ -226,7 +226,8 @@ def evaluate_learner(world: World, cfg: LearnerConfig, learner: LearnerState, ec
 
 def without_dark_policy(cfg: LearnerConfig) -> LearnerConfig:
     """``cfg`` without a policy for the dark (control/dark.py): Eq. 10's shared actor θ acts in every condition."""
-    return replace(cfg, controller=replace(cfg.controller, dark_policy_step=0.0, dark_policy_drives_blind=False))
+    return replace(cfg, controller=replace(cfg.controller, dark_policy_step=0.0, dark_policy_drives_blind=False,
+                                           blind_off_policy_clip=0.0))
 
 
 def reference_rmses(world: World, frozen: LearnerConfig, learner: LearnerState, ecfg: EvalConfig, cases: list,
