@@ -1,0 +1,29 @@
+"""The config files shipped in configs/ load, validate, and say what the docs say they are."""
+
+from pathlib import Path
+
+import pytest
+
+from pursuit.learn.run_config import resolve_config
+
+CONFIGS = sorted((Path(__file__).parents[2] / "configs").glob("*.toml"))
+
+
+def test_there_are_shipped_configs():
+    assert CONFIGS, "configs/ holds no .toml file"
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_a_shipped_config_resolves(path):
+    resolve_config(str(path), [])  # raises ConfigError on an unknown key or a value out of range
+
+
+def test_the_dark_student_config_is_the_measured_runs_settings():
+    # docs/controller.md, "The policy for the dark as a passive student": the runs were trained with these --set
+    measured = resolve_config(None, [
+        "seed=0", "train.iterations=100000", "train.eval_every_it=20000", 'world.render.hand_texture="dead_leaves"',
+        "learner.controller.visual_dropout=0.5", "learner.controller.actor_average_half_life=5000",
+        "learner.controller.dark_policy_step=0.003"])
+    shipped = resolve_config(str(next(p for p in CONFIGS if p.name == "dark_student.toml")), [])
+    assert shipped == measured
+    assert shipped != resolve_config(None, [])  # not the defaults
