@@ -15,6 +15,7 @@ from pursuit.learn.references import (
     Recording,
     SupervisedConfig,
     _batch_probs,
+    adam_step,
     fit_supervised_actor,
     oracle_actions,
     policy_probs,
@@ -93,3 +94,23 @@ def test_the_reference_fit_follows_the_protocol_and_takes_the_study_s_epochs():
     assert (fit.n_trajectories, fit.length_it, fit.epochs) == (2, 20, 20)
     with pytest.raises(ConfigError, match="reference_epochs"):
         study_config("smoke", ["reference_epochs=0"])
+
+
+@pytest.mark.parametrize("weight_decay", [0.0, 1e-3])
+def test_adam_step_is_torch_adam_bit_for_bit(weight_decay):
+    """The references' written-out Adam (it spares each process torch.optim's import of torch._dynamo) takes the
+    steps torch.optim.Adam takes, to the last bit, on gradients that change with the parameters."""
+    gen = torch.Generator().manual_seed(0)
+    start, target = torch.randn(3, 40, generator=gen), torch.randn(3, 40, generator=gen)
+    ours, theirs = start.clone().requires_grad_(True), start.clone().requires_grad_(True)
+    opt = torch.optim.Adam([theirs], lr=3e-3, weight_decay=weight_decay)
+    moments = torch.zeros_like(ours), torch.zeros_like(ours)
+    for step in range(1, 31):
+        for p in (ours, theirs):
+            p.grad = None
+            (torch.sin(3 * p) * target).sum().backward()
+        opt.step()
+        with torch.no_grad():
+            adam_step(ours, ours.grad, moments, step, 3e-3, weight_decay)
+        assert torch.equal(ours, theirs), step
+    assert not torch.equal(ours, start)

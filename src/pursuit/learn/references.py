@@ -107,15 +107,16 @@ def fit_supervised_actor(cfg: ActorConfig, data: Recording, scfg: SupervisedConf
         acceleration on the ideal one) per axis.
     """
     theta = init_actor(cfg, 1, torch_stream(scfg.seed, "reference.init")).requires_grad_(True)
-    opt = torch.optim.Adam([theta], lr=scfg.lr, weight_decay=scfg.weight_decay)
+    moments = torch.zeros_like(theta), torch.zeros_like(theta)
     target = data.oracle
-    for _ in range(scfg.epochs):
-        opt.zero_grad()
+    for step in range(1, scfg.epochs + 1):
+        theta.grad = None
         probs = _batch_probs(cfg, theta, data)
         log_p = probs.clamp_min(1e-12).log()
         loss = -(log_p.gather(-1, target[..., None]).mean() if soft_target is None else (soft_target * log_p).sum(-1).mean())
         loss.backward()
-        opt.step()
+        with torch.no_grad():
+            adam_step(theta, theta.grad, moments, step, scfg.lr, scfg.weight_decay)
     with torch.no_grad():
         probs = _batch_probs(cfg, theta, data)
         expected = (probs.double() * torch.from_numpy(ACCELERATIONS)).sum(-1)
@@ -125,6 +126,22 @@ def fit_supervised_actor(cfg: ActorConfig, data: Recording, scfg: SupervisedConf
         summary = {"cross_entropy": float(loss), "accuracy": float((probs.argmax(-1) == chosen).double().mean()),
                    "gain_pan": gain[0], "gain_tilt": gain[1], "n_samples": len(target)}
     return theta.detach(), summary
+
+
+def adam_step(param: Tensor, grad: Tensor, moments: tuple[Tensor, Tensor], step: int, lr: float, weight_decay: float,
+              betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+    """One step of Adam with L2 weight decay (Kingma & Ba 2015), in place on ``param`` and ``moments`` (first and
+    second), ``step`` counting from 1: the arithmetic of ``torch.optim.Adam``'s single-tensor CPU step, in its order
+    (tested equal bit for bit). Written out because the first ``torch.optim`` optimizer of a process imports
+    ``torch._dynamo``, 1-3 s, which every evaluation and study worker that fits the references paid
+    (docs/speed.md, "The suite: fixed costs of a process")."""
+    first, second = moments
+    g = grad.add(param, alpha=weight_decay) if weight_decay != 0 else grad
+    first.lerp_(g, 1 - betas[0])
+    second.mul_(betas[1]).addcmul_(g, g, value=1 - betas[1])
+    step_size = lr / (1 - betas[0] ** step)
+    denom = (second.sqrt() / (1 - betas[1] ** step) ** 0.5).add_(eps)
+    param.addcdiv_(first, denom, value=-step_size)
 
 
 def policy_probs(cfg: ActorConfig, theta: Tensor, data: Recording) -> Tensor:
