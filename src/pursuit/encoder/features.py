@@ -125,8 +125,12 @@ def _update_whitening(cfg: NormConfig, old: NormState, new: NormState, rate: Ten
     b, d = diff.shape
     cov = old.cov if old.cov is not None else torch.zeros(b, d, d, dtype=diff.dtype, device=diff.device)
     outer = diff[:, :, None] * diff[:, None, :]  # elementwise, so a trial's arithmetic does not depend on the batch
-    cov = (1 - rate[..., None]) * cov + (rate * (1 - rate))[..., None] * outer
-    cov = torch.where((old.count == 0)[:, None, None], torch.zeros_like(cov), cov)
+    # (1 - r)·cov + (r(1 - r))·outer with two (B, D, D) temporaries instead of five, the same rounding: at D = 512
+    # this update was most of the normaliser's time (docs/speed.md, "The feature normaliser's covariance")
+    scaled = (1 - rate[..., None]) * cov
+    cov = scaled.add_(outer.mul_((rate * (1 - rate))[..., None]))
+    if bool((old.count == 0).any()):
+        cov = torch.where((old.count == 0)[:, None, None], torch.zeros_like(cov), cov)
     whitener = old.whitener
     due = (new.count % cfg.whiten_every == 0) & (new.count > 0)
     if bool(due.any()):

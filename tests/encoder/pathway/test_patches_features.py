@@ -1,5 +1,7 @@
 """Patches (docs/model.md §2), pyramid reduce (docs/model.md §1), phi_v (Eq. 5-6), reward (Eq. 11-12) and the guarded z-score."""
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -88,6 +90,24 @@ def test_whitening_decorrelates_and_trials_stay_independent():
     cov = torch.cov(z.T)
     assert torch.allclose(torch.diagonal(cov), torch.ones(6), atol=0.15)
     assert (cov - torch.diag(torch.diagonal(cov))).abs().max() < 0.1
+
+
+def test_the_running_covariance_is_its_first_form_bit_for_bit():
+    """The covariance update with fewer temporaries (docs/speed.md) rounds as the form it replaced, from the first
+    sample on (two trials, one of them restarted at count 0 midway)."""
+    cfg = feat.NormConfig(whiten_every=7, warmup=3, rate_floor=1e-2)
+    g = _gen(7)
+    st, cov = feat.init_norm(9, n_trials=2), torch.zeros(2, 9, 9)
+    for step in range(40):
+        if step == 20:  # trial 1 starts again
+            st = replace(st, count=torch.tensor([st.count[0], 0]))
+        x = torch.randn(2, 9, generator=g) * 3 + 1
+        rate = torch.clamp(1.0 / (st.count + 1).to(x.dtype), min=cfg.rate_floor)[:, None]
+        diff = x - st.mean
+        cov = (1 - rate[..., None]) * cov + (rate * (1 - rate))[..., None] * (diff[:, :, None] * diff[:, None, :])
+        cov = torch.where((st.count == 0)[:, None, None], torch.zeros_like(cov), cov)
+        st = feat.update_norm(cfg, st, x)
+        assert torch.equal(st.cov, cov), step
 
 
 def test_whitening_off_is_the_z_score():
