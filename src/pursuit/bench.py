@@ -143,16 +143,19 @@ def _add_limits(report: dict) -> None:
             row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
 
 
-def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str, start_event, queue) -> None:
+def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str, overrides: tuple[str, ...],
+                  start_event, queue) -> None:
     """One trial of the "processes" mode of :func:`bench_trials` (a spawned process, one torch thread)."""
     start_event.wait()
-    queue.put(bench_loop(backend, [seed], n_steps, stage2_form=form, device=device))
+    queue.put(bench_loop(backend, [seed], n_steps, stage2_form=form, device=device, overrides=overrides))
 
 
 def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, groups: int = 1,
-               world_processes: bool = False, stage2_form: str = "full", device: str = "cpu") -> dict:
+               world_processes: bool = False, stage2_form: str = "full", device: str = "cpu",
+               overrides: tuple[str, ...] = ()) -> dict:
     """Time the real training loop (:func:`pursuit.learn.train.train_trials`) for ``len(seeds)`` trials in this
     process, in a temporary folder, past the stage-2 warm-up and burn-in (stage-2 learning and the NAC included).
+    ``overrides`` (``KEY=VALUE``) change the run's settings, last (the tests time a tiny learner this way).
 
     Returns medians over 10-iteration windows (the first two skipped): ``iteration_ms`` (wall time of one
     iteration of all trials), ``trial_iteration_ms`` (÷ trials), and this process's ``learner_ms`` and
@@ -174,7 +177,8 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
         "learner.encoder.stage2.warmup_it=0", "learner.encoder.stage2.burnin_it=5", "train.controller_start_it=0",
         f'train.device="{device}"',
         f"train.iterations={iterations}", f"train.log_every_it={window}", f"train.threads={threads}",
-        f"train.resume_every_it={window * (iterations // window + 1)}", f"train.eval_every_it={iterations + 1}"])
+        f"train.resume_every_it={window * (iterations // window + 1)}", f"train.eval_every_it={iterations + 1}",
+        *overrides])
     with tempfile.TemporaryDirectory(prefix="pursuit-bench-") as tmp:
         dirs = [Path(tmp) / f"seed{s}" for s in seeds]
         cfgs = [replace(base, seed=s) for s in seeds]
@@ -212,9 +216,9 @@ def _collect(queue, procs) -> list[dict]:
 
 
 def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[str, ...] = ("full",),
-                 device: str = "cpu") -> dict:
+                 device: str = "cpu", overrides: tuple[str, ...] = ()) -> dict:
     """ms per trial-iteration with ``n_trials`` independent trials at once, in three ways, beside one trial alone
-    (one process, one torch thread), all through the real training loop (:func:`bench_loop`):
+    (one process, one torch thread), all through the real training loop (:func:`bench_loop`, with ``overrides``):
 
     * ``processes``: one spawned process per trial, one torch thread each (how ``pursuit reproduce`` runs a study);
     * ``batched``: all trials in one process, learners batched, worlds in the process, torch threads = cores;
@@ -230,9 +234,10 @@ def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[s
     ctx = mp.get_context("spawn")
     out: dict = {"trials": n_trials, "cores": cores, "device": device}
     for form in forms:
-        single = bench_loop(backend, [0], n_steps, stage2_form=form, device=device)
+        kw = dict(stage2_form=form, device=device, overrides=overrides)
+        single = bench_loop(backend, [0], n_steps, **kw)
         start, queue = ctx.Event(), ctx.Queue()
-        procs = [ctx.Process(target=_trial_worker, args=(backend, n_steps, seed, form, device, start, queue))
+        procs = [ctx.Process(target=_trial_worker, args=(backend, n_steps, seed, form, device, overrides, start, queue))
                  for seed in range(n_trials)]
         for p in procs:
             p.start()
@@ -243,11 +248,9 @@ def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[s
                                "trial_iteration_ms": per_process / n_trials,
                                "learner_ms": statistics.median(r["learner_ms"] for r in rows),
                                "world_ms": statistics.median(r["world_ms"] for r in rows)},
-                 "batched": bench_loop(backend, list(range(n_trials)), n_steps, threads=min(n_trials, cores),
-                                       stage2_form=form, device=device),
+                 "batched": bench_loop(backend, list(range(n_trials)), n_steps, threads=min(n_trials, cores), **kw),
                  "batched_world_processes": bench_loop(backend, list(range(n_trials)), n_steps, threads=1,
-                                                       groups=min(2, n_trials), world_processes=True,
-                                                       stage2_form=form, device=device)}
+                                                       groups=min(2, n_trials), world_processes=True, **kw)}
         wp = modes["batched_world_processes"]
         wp["world_hidden"] = 1.0 - wp["world_ms"] / (n_trials * single["world_ms"])
         for row in modes.values():

@@ -15,7 +15,7 @@ from pursuit.learn.train import train, train_trials
 
 SHORT = [
     "world.schedule.session_it=60", "world.schedule.reset_it=30",
-    "world.textures.source=\"dead_leaves\"", "world.textures.n_dead_leaves=2",
+    "world.textures.source=\"dead_leaves\"", "world.textures.n_dead_leaves=2", "world.textures.size_px=[712, 474]",
     "train.iterations=120", "train.eval_every_it=60", "train.resume_every_it=40", "train.log_every_it=20",
     "train.controller_start_it=20",
     "learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10",
