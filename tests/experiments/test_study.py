@@ -41,9 +41,15 @@ def test_smoke_study_writes_every_figure_and_the_claims_table(smoke_study):
 
 
 def test_a_finished_study_is_cached_and_reruns_without_work(smoke_study):
+    """Run again, a finished study trains and analyses nothing; with figures=False it draws no image either, and its
+    report keeps the claims and the links to the images already drawn."""
     stamps = {p: p.stat().st_mtime_ns for p in (smoke_study / "runs").rglob("*.json") if p.name != "status.json"}
+    images = {p: p.stat().st_mtime_ns for p in (smoke_study / "figures").iterdir() if p.suffix in (".png", ".pdf")}
+    report = (smoke_study / "report.md").read_text()
     reproduce(smoke_study, study_config("smoke"), backend="local", workers=1, figures=False)
     assert stamps == {p: p.stat().st_mtime_ns for p in stamps}
+    assert images and images == {p: p.stat().st_mtime_ns for p in images}
+    assert (smoke_study / "report.md").read_text() == report
 
 
 def test_figures_are_drawn_from_saved_artifacts_alone(smoke_study, tmp_path, capsys):

@@ -8,6 +8,8 @@ import csv
 import json
 import math
 import tomllib
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,13 +80,34 @@ def pyplot():
     return plt
 
 
+_DRAW = ContextVar("pursuit_draw_figures", default=True)
+
+
+@contextmanager
+def csv_only():
+    """Within this block :func:`save_figure` writes the CSV behind each figure and no image: the figure functions
+    still compute what the claims table needs, without the drawing, which is most of their time."""
+    token = _DRAW.set(False)
+    try:
+        yield
+    finally:
+        _DRAW.reset(token)
+
+
+def drawing() -> bool:
+    """False inside :func:`csv_only`: a figure function that writes images itself writes none."""
+    return _DRAW.get()
+
+
 def save_figure(fig, out_dir: Path, name: str, header: list[str], rows: list[list]) -> list[Path]:
-    """Write ``NAME.png``, ``NAME.pdf`` and ``NAME.csv`` (``header`` then ``rows``) into ``out_dir``; close ``fig``."""
+    """Write ``NAME.png``, ``NAME.pdf`` and ``NAME.csv`` (``header`` then ``rows``) into ``out_dir``; close ``fig``.
+    Inside :func:`csv_only` only the CSV is written (the paths returned are the same)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     png, pdf, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.pdf", out_dir / f"{name}.csv"
-    fig.tight_layout()
-    fig.savefig(png, dpi=130, bbox_inches="tight")  # "tight": legends placed outside the axes stay in
-    fig.savefig(pdf, bbox_inches="tight")
+    if _DRAW.get():
+        fig.tight_layout()
+        fig.savefig(png, dpi=130, bbox_inches="tight")  # "tight": legends placed outside the axes stay in
+        fig.savefig(pdf, bbox_inches="tight")
     pyplot().close(fig)
     with csv_path.open("w", newline="") as fh:
         w = csv.writer(fh)

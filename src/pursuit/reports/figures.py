@@ -24,6 +24,7 @@ from pursuit.reports.artifacts import (
     MissingArtifact,
     RunArtifacts,
     by_architecture,
+    drawing,
     mean_sem,
     pyplot,
     save_figure,
@@ -38,7 +39,8 @@ def fig_bases(runs: list[RunArtifacts], out_dir: Path) -> Figure:
 
     state = load_shipped_bases()
     Path(out_dir).mkdir(parents=True, exist_ok=True)
-    paths = plot_bases(state, Path(out_dir) / "fig4ab_bases.png")
+    png = Path(out_dir) / "fig4ab_bases.png"
+    paths = plot_bases(state, png) if drawing() else [png, png.with_suffix(".pdf")]
     b = state.bases.numpy()
     rows = [[s, n, k, *b[s, n, :, k].round(6).tolist()] for s in range(b.shape[0]) for n in range(b.shape[1])
             for k in range(b.shape[3])]
@@ -352,7 +354,8 @@ def fig_video(runs: list[RunArtifacts], out_dir: Path, scale: int = 3, fps: int 
     images = [Image.fromarray(f).resize((f.shape[1] * scale, f.shape[0] * scale), Image.NEAREST) for f in strip]
     out_dir.mkdir(parents=True, exist_ok=True)
     path = Path(out_dir) / "tracking_video.gif"
-    images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
+    if drawing():
+        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
     return Figure("video", [path], {"frames": len(images), "order": list(CONDITIONS)})
 
 

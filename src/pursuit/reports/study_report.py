@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import html
 import math
+from contextlib import nullcontext
 from pathlib import Path
 
 from pursuit.config import to_dict
-from pursuit.reports.artifacts import LABELS, Figure, MissingArtifact, load_runs
+from pursuit.reports.artifacts import LABELS, Figure, MissingArtifact, csv_only, load_runs
 from pursuit.reports.figures import FIGURES
 
 ALPHA = 0.05
@@ -214,16 +215,19 @@ def scale_statement(study) -> str:
 
 
 def write_report(out: str | Path, study, specs, figures: bool = True) -> Path:
-    """Draw every figure into ``out/figures`` and write ``report.md`` and ``report.html``; returns the .md path."""
+    """Draw every figure into ``out/figures`` and write ``report.md`` and ``report.html``; returns the .md path.
+    With ``figures`` false, the claims table and the CSVs are written and no image is drawn; the report links the
+    images already in ``out/figures``."""
     out = Path(out)
     runs = load_runs([out / "runs" / s.run_id for s in specs])
     fig_dir = out / "figures"
     figs, missing = {}, {}
-    for name, fn in FIGURES.items():
-        try:
-            figs[name] = fn(runs, fig_dir)
-        except MissingArtifact as err:
-            missing[name] = str(err)
+    with nullcontext() if figures else csv_only():
+        for name, fn in FIGURES.items():
+            try:
+                figs[name] = fn(runs, fig_dir)
+            except MissingArtifact as err:
+                missing[name] = str(err)
     table = claims(figs)
     blocks: list[tuple] = [("h1", "pursuit study report"),
                            ("p", scale_statement(study)),
@@ -238,7 +242,7 @@ def write_report(out: str | Path, study, specs, figures: bool = True) -> Path:
     for name, fig in figs.items():
         doc = " ".join((FIGURES[name].__doc__ or "").split("\n\n")[0].split())
         for path in fig.paths:
-            if path.suffix in (".png", ".gif"):
+            if path.suffix in (".png", ".gif") and path.exists():
                 blocks.append(("img", path.relative_to(out).as_posix(), f"{path.stem}: {CAPTIONS.get(path.stem, doc)}"))
     for name, why in missing.items():
         blocks.append(("p", f"Figure {name} not drawn: {why}"))
