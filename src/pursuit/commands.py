@@ -259,6 +259,8 @@ def _format_eval(out: dict) -> str:
                     gain += f"  logit SD P/V {row['logit_sd_proprio'] / row['logit_sd_visual']:.2f}"
                 if "entropy" in row:
                     gain += f"  entropy {row['entropy']:.2f}"
+                if "dark_teacher_kl" in row:
+                    gain += f"  teacher's KL from the dark policy {row['dark_teacher_kl']:.2f}"
                 lines.append(f"  {key:<24} {row['mean']:.3f} ± {row['sem']:.3f}{gain}")
         if res.get("proprio_actor") == "dark_policy":
             lines.append("  proprio/* acted with the policy for the dark (learner.controller.dark_policy_step)")

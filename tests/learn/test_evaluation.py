@@ -388,13 +388,15 @@ def test_the_dark_test_of_a_run_with_a_dark_policy_can_use_the_shared_actor():
         def p_test(run_cfg, **kw):
             out = ev.evaluate_learner(world, run_cfg, learner, ev.EvalConfig(n_trajectories=1, length_it=15, **kw),
                                       modes=("sampled",), conditions=("proprio",))
-            return out["proprio/sampled"]["per_trajectory"], out["proprio_actor"]
+            return out["proprio/sampled"]["per_trajectory"], out["proprio_actor"], out["proprio/sampled"]
 
         with_dark, shared, plain = p_test(dark), p_test(dark, shared_actor_in_the_dark=True), p_test(lcfg)
     finally:
         world.close()
     assert (with_dark[1], shared[1], plain[1]) == ("dark_policy", "shared_eq10", "shared_eq10")
     assert shared[0] == plain[0] and with_dark[0] != plain[0]
+    # the teacher's KL from θ_D on the dark test's own states: reported where the run has a policy for the dark
+    assert with_dark[2]["dark_teacher_kl"] > 0 and "dark_teacher_kl" not in plain[2] | shared[2]
 
 
 def test_the_references_in_the_dark_are_the_fitted_actors_not_the_runs_policy_for_the_dark(monkeypatch):

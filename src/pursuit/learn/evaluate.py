@@ -19,10 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from pursuit.config import Validated, param
+from pursuit.control.dark import dark_forward, distillation_kl
 from pursuit.control.nac import evaluated_theta
-from pursuit.control.policy import entropy
+from pursuit.control.policy import actor_forward, entropy
+from pursuit.encoder import features as feat
 from pursuit.learn.checkpoint import load_checkpoint
 from pursuit.learn.loop import (
     ACCELERATIONS,
@@ -104,10 +107,12 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     include ``expected`` (T, 2), the policy's expected acceleration (deg/sample²), ``ideal`` (T, 2), the slip
     just seen (deg/sample), from which :func:`controller_summary` measures the gain as training does, and
     ``logit_sd`` (T, 2), the logit SD that the visual and the proprioceptive pathway contribute, and ``entropy``
-    (T, 2), the policy's entropy per axis (nats)."""
+    (T, 2), the policy's entropy per axis (nats). For a run with a policy for the dark, also ``dark_kl`` (T,), the
+    teacher's KL from θ_D (nats) on the states this test reaches, the teacher being the tested actor on the real
+    φ̃_v as in training (control/dark.py), whoever acts."""
     learner = replace(learner, policy_gens=(torch_stream(policy_seed, "eval.policy"),))
     step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
-    target, eye, gaze, frames, expected, ideal, logit_sd, entropies = [], [], [], [], [], [], [], []
+    target, eye, gaze, frames, expected, ideal, logit_sd, entropies, dark_kl = [], [], [], [], [], [], [], [], []
     for _ in range(len(case.arm_deg) - 1):
         if keep_frames:
             frames.append(np.clip(step.fine * 255 + 0.5, 0, 255).astype(np.uint8))
@@ -124,6 +129,8 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
                 ideal.append(step.foveated_slip_deg())
                 logit_sd.append([float(decision.diagnostics[f"logit_sd_{k}"][0]) for k in ("visual", "proprio")])
                 entropies.append(entropy(decision.probs[:1].cpu())[0].numpy())
+                if cfg.controller.dark_policy_step > 0:
+                    dark_kl.append(_teacher_kl(cfg, learner, decision.phi_v))
             step = world.step(decision.actions[0])
         target.append(step.target_velocity_deg)
         eye.append(step.eye_velocity_deg)
@@ -135,9 +142,20 @@ def run_case(world: World, cfg: LearnerConfig, learner: LearnerState, case: Test
     if expected:
         out["expected"], out["ideal"], out["logit_sd"] = np.asarray(expected), np.asarray(ideal), np.asarray(logit_sd)
         out["entropy"] = np.asarray(entropies)
+    if dark_kl:
+        out["dark_kl"] = np.asarray(dark_kl)
     if keep_frames:
         out["frames"] = np.stack(frames)
     return out
+
+
+def _teacher_kl(cfg: LearnerConfig, learner: LearnerState, phi_v_raw: Tensor) -> float:
+    """KL(teacher ‖ θ_D) (nats) at the step just taken: the tested actor on the normalised real φ_v, and θ_D on the
+    same proprioceptive features (``learner`` after the step; no learning happens in a test)."""
+    phi_p = learner.features_prev[:, cfg.controller.actor.n_visual:]
+    phi_v = feat.normalise(cfg.visual_norm, learner.visual_norm, phi_v_raw)
+    teacher = actor_forward(cfg.controller.actor, learner.nac.theta, phi_v, phi_p).probs
+    return float(distillation_kl(teacher, dark_forward(cfg.controller, learner.nac, phi_p).probs)[0])
 
 
 def controller_summary(rows: list[dict]) -> dict[str, float]:
@@ -159,6 +177,8 @@ def controller_summary(rows: list[dict]) -> dict[str, float]:
     out = {"logit_sd_visual": float(logit_sd[0]), "logit_sd_proprio": float(logit_sd[1])}
     if "entropy" in rows[0]:
         out["entropy"] = float(np.concatenate([r["entropy"] for r in rows]).mean())
+    if "dark_kl" in rows[0]:  # the student's distance from its teacher on this test's states (docs/controller.md)
+        out["dark_teacher_kl"] = float(np.concatenate([r["dark_kl"] for r in rows]).mean())
     for axis, name in enumerate(("pan", "tilt")):
         e, i = expected[:, axis], ideal[:, axis]
         moments = {"ideal": i.mean(), "expected": e.mean(), "ideal_sq": (i * i).mean(), "expected_sq": (e * e).mean(),
