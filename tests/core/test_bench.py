@@ -5,14 +5,12 @@ import math
 
 from pursuit.bench import bench_trials, format_trials
 from pursuit.cli import main
-
-#: a 4 x 4 stage-2 lattice and two small textures: the test checks the modes and the report, not a paper-size time
-TINY = ("learner.encoder.stage2.n_nodes=16", "learner.controller.actor.n_visual=32",
-        'world.textures.source="dead_leaves"', "world.textures.n_dead_leaves=2", "world.textures.size_px=[712, 474]")
+from pursuit.experiments.study import TINY_LEARNER
 
 
 def test_bench_trials_reports_per_trial_iteration_beside_a_single_trial():
-    result = bench_trials("pybullet", 2, n_steps=3, overrides=TINY)
+    # the tiny learner: the test checks the three modes and the report, not a paper-size time
+    result = bench_trials("pybullet", 2, n_steps=3, overrides=TINY_LEARNER)
     row = result["full"]
     assert result["trials"] == 2 and row["single_trial_iteration_ms"] > 0
     assert set(row["modes"]) == {"processes", "batched", "batched_world_processes"}

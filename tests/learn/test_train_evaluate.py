@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from pursuit.config import ConfigError, apply_overrides
+from pursuit.experiments.study import TINY_LEARNER
 from pursuit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pursuit.learn.run import RESUME_FILE, branch_world_seed, list_eval_checkpoints
 from pursuit.learn.run_config import RunConfig
@@ -15,14 +16,13 @@ from pursuit.learn.train import train, train_trials
 
 SHORT = [
     "world.schedule.session_it=60", "world.schedule.reset_it=30",
-    "world.textures.source=\"dead_leaves\"", "world.textures.n_dead_leaves=2", "world.textures.size_px=[712, 474]",
     "train.iterations=120", "train.eval_every_it=60", "train.resume_every_it=40", "train.log_every_it=20",
     "train.controller_start_it=20",
     "learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10",
-    # a 4 x 4 stage-2 lattice per scale (φ_v 32-d): these runs test the loop's plumbing, not what it learns, and
-    # the paper's sizes made this file and test_run_safety.py 3.3 x slower (docs/speed.md, "A tiny learner");
-    # PAPER_SIZE puts the paper's back (one end-to-end run keeps them)
-    "learner.encoder.stage2.n_nodes=16", "learner.encoder.sparse.n_atoms=16", "learner.controller.actor.n_visual=32",
+    # the tiny learner: these runs test the loop's plumbing, not what it learns, and the paper's sizes made this file
+    # and test_run_safety.py 3.3 x slower (docs/speed.md, "A tiny learner"); PAPER_SIZE puts the paper's back (one
+    # end-to-end run keeps them)
+    *TINY_LEARNER,
 ]
 _PAPER = RunConfig().learner  # the defaults are the paper's sizes
 PAPER_SIZE = (f"learner.encoder.stage2.n_nodes={_PAPER.encoder.stage2.n_nodes}",

@@ -87,18 +87,23 @@ class StudyConfig(Validated):
             raise ConfigError("architectures must include 'predictive' (the ablation compares against it)")
 
 
+#: a tiny learner for checks of the code paths, not of the model: a 4 x 4 stage-2 lattice per scale (or 16 atoms;
+#: φ_v 32-d) and two small dead-leaves textures (5.2 texels per degree). The smoke preset and the tests' short runs
+#: use it; at the paper's sizes the smoke study was the test suite's largest single cost (docs/speed.md, "The smoke
+#: study's tiny learner")
+TINY_LEARNER: tuple[str, ...] = (
+    "learner.encoder.stage2.n_nodes=16", "learner.encoder.sparse.n_atoms=16", "learner.controller.actor.n_visual=32",
+    'world.textures.source="dead_leaves"', "world.textures.n_dead_leaves=2", "world.textures.size_px=[712, 474]",
+)
+
 #: presets: ``smoke`` exercises every code path in minutes; ``medium`` takes about 3 h on a 2-core machine (with
 #: the analyses); ``paper`` is the paper's protocol, about a day there (README).
 SCALES: dict[str, list[str]] = {
     "smoke": [
         "trials=1", "iterations=60", "eval_every_it=30",
-        # a 4 x 4 stage-2 lattice per scale (or 16 atoms) and two small dead-leaves textures: the smoke study checks
-        # that every code path runs and every figure is drawn, not what a paper-size learner learns, and the paper's
-        # sizes made it the test suite's largest single cost (docs/speed.md, "The smoke study's tiny learner")
-        'run_overrides=["train.controller_start_it=20", "train.log_every_it=10", "train.resume_every_it=30", '
-        '"learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10", '
-        '"learner.encoder.stage2.n_nodes=16", "learner.encoder.sparse.n_atoms=16", "learner.controller.actor.n_visual=32", '
-        '"world.textures.source=\\"dead_leaves\\"", "world.textures.n_dead_leaves=2", "world.textures.size_px=[712, 474]"]',
+        "run_overrides=" + json.dumps(["train.controller_start_it=20", "train.log_every_it=10", "train.resume_every_it=30",
+                                       "learner.encoder.stage2.warmup_it=10", "learner.encoder.stage2.burnin_it=10",
+                                       *TINY_LEARNER]),
         "curve.n_trajectories=1", "curve.length_it=15", "final.n_trajectories=2", "final.length_it=20",
         "reference_epochs=20", "frequency.frequencies_hz=[2.0]", "frequency.cycles=2", "appearance.n_trajectories=1",
         "prediction.iterations=20", "prediction.gabor_nodes=8",

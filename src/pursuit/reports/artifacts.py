@@ -104,7 +104,7 @@ def save_figure(fig, out_dir: Path, name: str, header: list[str], rows: list[lis
     Inside :func:`csv_only` only the CSV is written (the paths returned are the same)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     png, pdf, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.pdf", out_dir / f"{name}.csv"
-    if _DRAW.get():
+    if drawing():
         fig.tight_layout()
         fig.savefig(png, dpi=130, bbox_inches="tight")  # "tight": legends placed outside the axes stay in
         fig.savefig(pdf, bbox_inches="tight")
