@@ -59,8 +59,9 @@ def bench_world(backend: str, n_steps: int = 100, seed: int = 0, n_textures: int
 
 def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] = ("predictive",),
               parts: tuple[str, ...] = ("world", "encoder", "training"), trials: int = 1,
-              forms: tuple[str, ...] = ("full",), device: str = "cpu") -> dict:
-    """All benchmarks; a backend that cannot start is reported with its error instead of numbers.
+              forms: tuple[str, ...] = ("full",), device: str = "cpu", overrides: tuple[str, ...] = ()) -> dict:
+    """All benchmarks; a backend that cannot start is reported with its error instead of numbers. ``overrides``
+    (``KEY=VALUE``, as ``pursuit train --set``) change the timed learner, e.g. ``learner.encoder.stage2.pca_dim=256``.
 
     ``world``: ms per env step and per render for each backend; ``encoder``: ms per component per architecture
     (paper sizes, learning) and the ratio to the matmul limit; ``training``: ms per training iteration, all
@@ -76,36 +77,45 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
                                                      "paper_pan": 0.7337, "paper_tilt": 0.6387}
     if "encoder" in parts:
         from pursuit.encoder.cost import bench_encoder
-        from pursuit.encoder.pathway import EncoderConfig
         from pursuit.learn.loop import resolve_device
 
         dev = resolve_device(device)
-        report["encoder"] = {a: {**bench_encoder(EncoderConfig(architecture=a), n_iter=max(10, n_steps // 4),
+        enc = _encoder_config(overrides)
+        report["encoder"] = {a: {**bench_encoder(replace(enc, architecture=a), n_iter=max(10, n_steps // 4),
                                                  device=dev), "device": str(dev)} for a in architectures}
     if "training" in parts:
         threads = torch.get_num_threads()
 
         def training_row(backend: str, n: int, piped: bool) -> dict:
             return {"backend": backend, "architecture": "predictive",
-                    **bench_loop(backend, [0], n, threads=threads, world_processes=piped)}
+                    **bench_loop(backend, [0], n, threads=threads, world_processes=piped, overrides=overrides)}
 
         # the plain loop, then the world in its own process, rendering while the learner learns
         report["training"] = {name: _guard(partial(training_row, piped=piped), b, max(20, n_steps // 2))
                               for b in backends for name, piped in ((b, False), (f"{b}, world process", True))}
-        _add_limits(report)
+        _add_limits(report, overrides)
     if trials > 1:
-        report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms, device), b, max(20, n_steps // 2))
-                            for b in backends}
-        _add_trial_limits(report)
+        report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms, device, overrides), b,
+                                      max(20, n_steps // 2)) for b in backends}
+        _add_trial_limits(report, overrides)
+    if overrides:
+        report["overrides"] = list(overrides)
     return report
 
 
-def _add_trial_limits(report: dict) -> None:
+def _encoder_config(overrides: tuple[str, ...] = ()):
+    """The encoder settings of a run with ``overrides`` (the defaults without)."""
+    from pursuit.config import apply_overrides
+    from pursuit.learn.run_config import RunConfig
+
+    return apply_overrides(RunConfig(), list(overrides)).learner.encoder
+
+
+def _add_trial_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
     """Per trial-iteration limit of each mode: one trial's encoder arithmetic (of its stage-2 form) at the 1-thread
     matmul rate plus its render, divided by the trials that can run at once (cores)."""
     from pursuit.encoder.cost import encoder_flops
     from pursuit.encoder.cost import matmul_gflops as encoder_shape_gflops
-    from pursuit.encoder.pathway import EncoderConfig
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -120,21 +130,20 @@ def _add_trial_limits(report: dict) -> None:
         for form, row in result.items():
             if not isinstance(row, dict):
                 continue
-            arithmetic_ms = encoder_flops(EncoderConfig(stage2_form=form)) / 1e9 / one_thread * 1e3
+            arithmetic_ms = encoder_flops(replace(_encoder_config(overrides), stage2_form=form)) / 1e9 / one_thread * 1e3
             row["arithmetic_ms_1_thread"] = arithmetic_ms
             for mode in row["modes"].values():
                 mode["limit_ms"] = (arithmetic_ms + render) / at_once
                 mode["ratio_to_limit"] = mode["trial_iteration_ms"] / mode["limit_ms"]
 
 
-def _add_limits(report: dict) -> None:
+def _add_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
     """The ratio of each training iteration to its limit: the predictive encoder's arithmetic at the measured
     matmul rate plus the backend's render time."""
     from pursuit.encoder.cost import encoder_flops
-    from pursuit.encoder.pathway import EncoderConfig
 
     gflops = report["machine"]["matmul_encoder_shape_gflops"]
-    arithmetic_ms = encoder_flops(EncoderConfig()) / 1e9 / gflops * 1e3
+    arithmetic_ms = encoder_flops(_encoder_config(overrides)) / 1e9 / gflops * 1e3
     for row in report["training"].values():
         render = report.get("world", {}).get(row.get("backend"), {}).get("render_window_ms")
         if "iteration_ms" in row and render is not None:

@@ -98,6 +98,8 @@ def _add_tool_commands(sub) -> None:
     p.add_argument("--forms", default="full", help="stage-2 forms for --trials: full, span or full,span")
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], default="cpu",
                    help="where the learner computes in the encoder and --trials timings (train.device)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="time a learner with this setting changed, e.g. --set learner.encoder.stage2.pca_dim=256 (repeatable)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -82,7 +82,7 @@ def cmd_bench(args) -> int:
         if form not in ("full", "span"):
             raise ConfigError(f"--forms takes full and/or span (learner.encoder.stage2_form), got {form!r}")
     report = run_bench(backends, args.steps, archs, tuple(args.parts.split(",")), trials=args.trials, forms=forms,
-                       device=args.device)
+                       device=args.device, overrides=tuple(args.overrides))
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
 

@@ -36,7 +36,7 @@ def test_errors_name_the_problem(tmp_path):
 
 def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the_same_learner(tmp_path):
     """learn/migrate.py: the old layouts (one step counter for all scales, one reset flag per env, statistics and
-    policy stream without a trial axis, no E[δ²], no moving average of θ, no dark policy) are brought to version 4 on reading;
+    policy stream without a trial axis, no E[δ²], no moving average of θ, no dark policy, no stage-2 lift) are brought to version 5 on reading;
     nothing else changes."""
     from pursuit.learn.checkpoint import FORMAT
     from pursuit.learn.loop import init_learner, learner_step
@@ -56,13 +56,14 @@ def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the
         old[name] = {**new[name], "mean": new[name]["mean"][0], "var": new[name]["var"][0], "count": new[name]["count"][0]}
     enc = dict(new["encoder"])
     enc["predictor"] = {**enc["predictor"], "step": enc["predictor"]["step"][0]}
-    enc["stage2"] = {**enc["stage2"], "cov_count": enc["stage2"]["cov_count"][0], "fresh": enc["stage2"]["fresh"][:, 0]}
+    enc["stage2"] = {**{k: v for k, v in enc["stage2"].items() if k != "lift"}, "cov_count": enc["stage2"]["cov_count"][0],
+                     "fresh": enc["stage2"]["fresh"][:, 0]}
     old["encoder"] = enc
     path = tmp_path / "v1.pt"
     torch.save({"format": FORMAT, "version": 1, "kind": "evaluation", "architecture": "predictive", "learner": old}, path)
 
     data = load_checkpoint(path, kind="evaluation")
-    assert data["version"] == 4
+    assert data["version"] == 5
     loaded = learner_state_dict(load_learner_state(data["learner"]))
     assert not loaded["nac"]["td_sq_ema"].any()  # E[δ²] starts at 0, as in a new run
     assert torch.equal(loaded["nac"]["theta_average"], loaded["nac"]["theta"])  # the average starts at θ
@@ -87,7 +88,7 @@ def test_a_checkpoint_of_a_newer_format_is_refused_naming_the_versions(tmp_path)
 
     path = tmp_path / "v9.pt"
     torch.save({"format": FORMAT, "version": 9, "kind": "resume"}, path)
-    with pytest.raises(CheckpointError, match="format version 9; this pursuit reads versions 1 to 4"):
+    with pytest.raises(CheckpointError, match="format version 9; this pursuit reads versions 1 to 5"):
         load_checkpoint(path, kind="resume")
 
 
@@ -108,6 +109,25 @@ def test_an_older_checkpoint_gets_the_fields_added_since_at_theta(tmp_path, vers
     torch.save({"format": FORMAT, "version": version, "kind": "resume", "architecture": "predictive",
                 "learner": old}, path)
     data = load_checkpoint(path, kind="resume")
-    assert data["version"] == 4
+    assert data["version"] == 5
     for name, value in data["learner"]["nac"].items():
         assert torch.equal(value, new["nac"]["theta"] if name in added else new["nac"][name]), name
+
+
+def test_a_version_4_checkpoint_gets_the_empty_stage2_lift_of_the_full_input(tmp_path):
+    """Version 5 added the lift of the PCA-reduced stage-2 input; a version-4 file (trained on the full input) loads
+    with an empty one and is otherwise unchanged."""
+    from pursuit.learn.checkpoint import FORMAT
+    from pursuit.learn.loop import init_learner
+    from pursuit.learn.run import learner_state_dict, load_learner_state
+
+    from .test_train_evaluate import short_config
+
+    new = learner_state_dict(init_learner(short_config().learner, 0))
+    enc = new["encoder"]
+    old = {**new, "encoder": {**enc, "stage2": {k: v for k, v in enc["stage2"].items() if k != "lift"}}}
+    path = tmp_path / "v4.pt"
+    torch.save({"format": FORMAT, "version": 4, "kind": "resume", "architecture": "predictive", "learner": old}, path)
+    data = load_checkpoint(path, kind="resume")
+    assert data["version"] == 5 and data["learner"]["encoder"]["stage2"]["lift"].numel() == 0
+    assert load_learner_state(data["learner"]).encoder.stage2.lift.numel() == 0

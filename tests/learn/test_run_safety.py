@@ -185,3 +185,24 @@ def test_a_study_run_that_fails_on_a_corrupt_checkpoint_is_one_line(tmp_path, ca
     last = err.strip().splitlines()[-1]
     assert last.startswith("pursuit: checkpoint error: study run") and "truncated or corrupt" in last
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("bad", "message"), [(float("nan"), "actor weights became NaN or infinite"),
+                                             (float("-inf"), "actor weights became NaN or infinite"),
+                                             (-2e6, r"actor weights diverged \(\|value\| = 2e\+06 > 1e\+06\)"),
+                                             (None, None)])
+def test_check_finite_names_the_first_bad_quantity(bad, message):
+    import re
+    from types import SimpleNamespace
+
+    import torch
+
+    from pursuit.learn.loop import TrainConfig, check_finite
+
+    theta = torch.ones(1, 2, 50)
+    if bad is not None:
+        theta[0, 1, 7] = bad
+    st = SimpleNamespace(nac=SimpleNamespace(theta=theta, critic=torch.ones(1, 9)))
+    decision = SimpleNamespace(phi_v=torch.ones(1, 4), reward=torch.ones(1), td_error=torch.zeros(1))
+    found = check_finite(TrainConfig(divergence_limit=1e6), st, decision)
+    assert found is None if message is None else re.fullmatch(message, found)

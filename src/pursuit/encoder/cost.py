@@ -42,7 +42,7 @@ def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
     r_dim = d + 2 * n_nodes if cfg.architecture == "predictive" else 2 * d
     span_dim = (d - 1) + (2 * n_nodes if cfg.architecture == "predictive" else d - 1)
     dim = 4 * n_nodes if cfg.stage2_form == "full" else span_dim
-    f += s2.stage2_flops(s, p, dim, c2.n_nodes, c2.whiten, c2.learn, r_dim)
+    f += s2.stage2_flops(s, p, c2.pca_dim or dim, c2.n_nodes, c2.whiten, c2.learn, r_dim)  # learns in k-d with pca_dim
     if cfg.architecture == "predictive":
         f += pred.predictor_flops(s, n_nodes, p, cfg.predictor.n_inputs, cfg.predictor.n_hidden)
     return f
@@ -172,14 +172,19 @@ def gemm_limits(parts: dict[str, Callable[[], object]], times_ms: dict[str, floa
 
 
 def _learning_state(cfg: EncoderConfig, gen: torch.Generator, device: torch.device) -> EncoderState:
-    """A random-stage-1 encoder already in the stage-2 learning phase (identity whitener), for timing."""
+    """A random-stage-1 encoder already in the stage-2 learning phase (identity whitener, or its first k columns
+    with ``stage2.pca_dim`` = k), for timing."""
     st = init_encoder(cfg, gen, device, gs.init_state(gs.GassomConfig(), N_SCALES, gen, device))
     st = replace(st, fresh=torch.zeros_like(st.fresh))
     if st.stage2 is not None:
         c2 = stage2_config(cfg)
         it = torch.full((), c2.warmup_it + c2.burnin_it + 1, dtype=torch.int64, device=device)
-        st = replace(st, stage2=replace(st.stage2, it=it, fresh=torch.zeros_like(st.stage2.fresh),
-                                        whitener=st.stage2.in_map.clone()))  # same shape as A·C·W
+        st2 = replace(st.stage2, it=it, fresh=torch.zeros_like(st.stage2.fresh),
+                      whitener=st.stage2.in_map.clone())  # same shape as A·C·W
+        if c2.pca_dim:
+            top = torch.eye(st2.whitener.shape[-1], device=device)[:, :c2.pca_dim].expand(N_SCALES, -1, -1)
+            st2 = replace(st2, whitener=st2.whitener @ top, gassom=s2.restrict_bases(st2.gassom, top), lift=top)
+        st = replace(st, stage2=st2)
     return st
 
 
@@ -198,7 +203,7 @@ def _bench_parts(cfg: EncoderConfig, gen: torch.Generator, dev: torch.device) ->
     p = gs.project(st.stage1, x)
     p_prev = p + 0.01 * torch.randn(p.shape, generator=gen, device=dev)
     keep = torch.ones(1, dtype=torch.bool, device=dev)
-    gcfg = s2.gassom_config(cfg.stage2, 4 * p.shape[-2])
+    gcfg = s2.gassom_config(cfg.stage2, st.stage2.gassom.bases.shape[2])
     r = torch.cat([x, p_prev.flatten(-2)], -1)
     y = s2.prepare_input(st.stage2, r, whitened=cfg.stage2.whiten)
     proj = gs.project(st.stage2.gassom, y)

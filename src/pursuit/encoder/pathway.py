@@ -168,9 +168,11 @@ def _in_map(cfg: EncoderConfig, s1: gs.GassomState) -> tuple[Tensor, Tensor | No
 
 
 def stage2_bases(state: EncoderState) -> Tensor:
-    """Stage-2 bases in the 1024-d x2 coordinates (S',M,1024,2) (lifted from 198-d in the span form; Fig. 5)."""
+    """Stage-2 bases in the 1024-d x2 coordinates (S',M,1024,2), lifted from k-d (pca_dim) and Z-d (span; Fig. 5)."""
     b = state.stage2.gassom.bases
-    return b if state.stage2_lift is None else torch.einsum("sdr,smrk->smdk", state.stage2_lift, b)
+    for lift in (state.stage2.lift, state.stage2_lift):  # V_k of the PCA-reduced input, then V of the span form
+        b = b if lift is None or not lift.numel() else torch.einsum("sdr,smrk->smdk", lift, b)
+    return b
 
 
 def _stage2_input(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tensor, p: Tensor, p_prev: Tensor,
@@ -330,8 +332,8 @@ _SCALE = ("scale", 0)
 _TRIAL_LAYOUT: dict[type, dict[str, tuple[str, int]]] = {
     EncoderState: {"p_prev": ("scale", 1), "x_prev": ("scale", 1), "fresh": ("trial", 0), "it": ("shared", 0),
                    "stage2_lift": _SCALE},
-    s2.Stage2State: {"belief": ("scale", 1), "fresh": ("scale", 1), "it": ("shared", 0), "cov": _SCALE,
-                     "cov_count": _SCALE, "in_map": _SCALE, "whitener": _SCALE, "win_counts": _SCALE},
+    s2.Stage2State: {"belief": ("scale", 1), "fresh": ("scale", 1), "it": ("shared", 0),
+                     **dict.fromkeys(("cov", "cov_count", "in_map", "whitener", "win_counts", "lift"), _SCALE)},
     gs.GassomState: dict.fromkeys(("bases", "log_trans", "trans_stats", "step"), _SCALE),
     pred.PredictorState: dict.fromkeys(("w1", "b1", "w2", "b2", "step"), _SCALE),
     sc.SparseState: dict.fromkeys(("dictionary", "step"), _SCALE),
@@ -392,7 +394,6 @@ def select_trial(state: Any, index: int) -> Any:
 
 
 __all__ = [
-    "EncoderConfig", "EncoderOutput", "EncoderState", "encode", "encode_step", "encoder_report",
-    "init_encoder", "load_state", "reset_streams", "select_trial", "stack_trials", "stage2_bases",
-    "stage2_config", "state_dict",
+    "EncoderConfig", "EncoderOutput", "EncoderState", "encode", "encode_step", "encoder_report", "init_encoder", "load_state",
+    "reset_streams", "select_trial", "stack_trials", "stage2_bases", "stage2_config", "state_dict",
 ]

@@ -26,6 +26,7 @@ from torch import Tensor
 from pursuit.config import ConfigError, Validated, param
 from pursuit.encoder import gassom
 from pursuit.encoder.diagnostics import mean_overlap
+from pursuit.encoder.geometry import orthonormalise
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -45,6 +46,8 @@ class Stage2Config(Validated):
     trans_lr: float = param(1e-3, low=0.0, high=1.0, doc="online-EM rate of the transition matrix (docs/model.md §3.6)")
     whiten: bool = param(True, doc="whiten the input from the burn-in statistics (without it stage 2 collapsed)")
     whiten_eps: float = param(1e-3, low=0.0, doc="eigenvalue floor, relative to the largest (1e-3 in 1024-d)")
+    pca_dim: int = param(0, low=0, doc="k > 0: after the burn-in stage 2 runs on the top-k principal directions of its "
+                         "input, whitened (docs/model.md §3.12, 'The PCA-reduced input'); 0: every direction")
     warmup_it: int = param(1000, low=0, doc="iterations before the burn-in (predictive pathway only, docs/tuning.md §10.2)")
     burnin_it: int = param(300, low=0, doc="iterations of whitening statistics (3e4 samples at P = 100)")
     belief_reset_it: int = param(500, low=0, doc="reset all HMM beliefs every n iterations (0: only on request)")
@@ -54,6 +57,11 @@ class Stage2Config(Validated):
     def _check(self) -> None:
         if self.whiten and self.burnin_it < 1:
             raise ConfigError("stage2.burnin_it must be >= 1 when stage2.whiten is true (the whitener needs data)")
+        if self.pca_dim and not self.whiten:
+            raise ConfigError("stage2.pca_dim > 0 needs stage2.whiten = true (the principal directions come from the "
+                              "burn-in's statistics)")
+        if self.pca_dim == 1:
+            raise ConfigError("stage2.pca_dim must be 0 (off) or >= 2: a node's subspace is 2-d")
 
 
 def gassom_config(cfg: Stage2Config, dim: int) -> gassom.GassomConfig:
@@ -77,9 +85,12 @@ class Stage2State:
         cov_count: (S,) int64 number of burn-in samples summed per scale.
         in_map: (S,R,D) fixed input map A with x2 = r·A, or an empty tensor for x2 = r (R = D).
         whitener: (S,R,D) float32 A·C·W, with C the centring and W the symmetric whitening matrix, applied as
-            y_w = r·whitener / |r·whitener|; an empty tensor until the burn-in ends.
+            y_w = r·whitener / |r·whitener|; an empty tensor until the burn-in ends. With ``pca_dim`` = k it is
+            (S,R,k) and the bases (S,M,k,2) from then on.
         it: () int64 stage-2 iterations seen (drives the warm-up / burn-in phases and the belief resets).
         win_counts: (S,M) int64 wins per node since the last :func:`reset_window` ("live" nodes).
+        lift: (S,D,k) float32 orthonormal top-k principal directions V_k with ``pca_dim`` = k after the burn-in
+            (bases in the whitened D coordinates: V_k·B_k), else empty.
     """
 
     gassom: gassom.GassomState
@@ -91,6 +102,7 @@ class Stage2State:
     whitener: Tensor
     it: Tensor
     win_counts: Tensor
+    lift: Tensor
 
 
 class Stage2Output(NamedTuple):
@@ -114,6 +126,8 @@ def init_stage2(
         gen: torch generator on ``device``.
         in_map: (S,R,D) fixed map from the raw input r to x2 = r·A; None: r is x2.
     """
+    if cfg.pca_dim > dim:
+        raise ConfigError(f"stage2.pca_dim = {cfg.pca_dim} exceeds stage 2's input dimension {dim}")
     g = gassom.init_state(gassom_config(cfg, dim), n_scales, gen, device)
     m = cfg.n_nodes
     in_map = torch.zeros(0, device=device) if in_map is None else in_map.to(device=device, dtype=torch.float32)
@@ -124,7 +138,7 @@ def init_stage2(
         cov_count=torch.zeros(n_scales, dtype=torch.int64, device=device),
         in_map=in_map, whitener=torch.zeros(0, device=device),
         it=torch.zeros((), dtype=torch.int64, device=device),
-        win_counts=torch.zeros(n_scales, m, dtype=torch.int64, device=device),
+        win_counts=torch.zeros(n_scales, m, dtype=torch.int64, device=device), lift=torch.zeros(0, device=device),
     )
 
 
@@ -136,15 +150,22 @@ def phase(cfg: Stage2Config, st: Stage2State) -> Literal["warmup", "burnin", "le
     return "burnin" if (cfg.whiten and it < cfg.warmup_it + cfg.burnin_it) else "learn"
 
 
-def whitening_matrix(cov: Tensor, count: Tensor, eps: float) -> Tensor:
+def whitening_matrix(cov: Tensor, count: Tensor, eps: float, k: int = 0) -> tuple[Tensor, Tensor]:
     """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) and counts (S,) (docs/tuning.md §9.4 (1));
     float32 (S,D,D). The overall scale of W is irrelevant: the whitened input is re-normalised to unit length.
+
+    With ``k`` > 0 the top-k principal directions only: W_k = V_k (Λ_k + eps·max Λ)^{-1/2} (S,D,k), whose
+    output z is the symmetric whitening's output in the coordinates of V_k: V_k·z = V_k V_kᵀ (W y).
+    Returns (W, V_k (S,D,k) float32, or an empty tensor for k = 0).
     """
     c = cov / count.clamp_min(1).to(cov.dtype).reshape(-1, 1, 1)
-    lam, vec = torch.linalg.eigh(c)
+    lam, vec = torch.linalg.eigh(c)  # ascending eigenvalues
     lam = lam.clamp_min(0.0)
     inv = (lam + eps * lam.amax(-1, keepdim=True) + 1e-30).rsqrt()
-    return ((vec * inv[..., None, :]) @ vec.transpose(-1, -2)).to(torch.float32)
+    if k:
+        top = vec[..., -k:].flip(-1)  # (S,D,k), the largest first
+        return (top * inv[..., -k:].flip(-1)[..., None, :]).to(torch.float32), top.to(torch.float32)
+    return ((vec * inv[..., None, :]) @ vec.transpose(-1, -2)).to(torch.float32), torch.zeros(0, device=cov.device)
 
 
 def _apply(r: Tensor, mat: Tensor) -> Tensor:
@@ -201,13 +222,22 @@ def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, keep: Tensor) -> Stag
         # dropped streams become zero rows, which add exactly 0 to every scale's sum
         yk = (y if bool(keep.all()) else y * keep[:, :, None, None]).transpose(0, 1).flatten(1, 2).double()  # (S,BP,D)
         cov, count = cov + yk.transpose(1, 2) @ yk, count + keep.sum(0) * y.shape[2]
-    whitener = st.whitener
+    new = replace(st, cov=cov, cov_count=count)
     if int(st.it) + 1 == cfg.warmup_it + cfg.burnin_it and bool((count > 0).all()):
-        w = whitening_matrix(cov, count, cfg.whiten_eps)
+        w, top = whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim)
         if cfg.center:
             w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
-        whitener = w if st.in_map.numel() == 0 else st.in_map @ w  # (S,R,D)
-    return replace(st, cov=cov, cov_count=count, whitener=whitener)
+        new = replace(new, whitener=w if st.in_map.numel() == 0 else st.in_map @ w)  # (S,R,D) or (S,R,k)
+        if cfg.pca_dim:
+            new = replace(new, gassom=restrict_bases(st.gassom, top), lift=top)
+    return new
+
+
+def restrict_bases(g: gassom.GassomState, top: Tensor) -> gassom.GassomState:
+    """The bases (S,M,D,2) restricted to the span of V_k (S,D,k) and re-orthonormalised: (S,M,k,2), B_k = orth(V_kᵀB).
+    Before the burn-in ends stage 2 has not learnt, so these are its random initial bases seen in k dimensions."""
+    rows = g.bases.transpose(-1, -2) @ top[:, None]  # (S,M,2,k)
+    return replace(g, bases=orthonormalise(rows.transpose(-1, -2)))
 
 
 def stage2_step(
@@ -309,7 +339,8 @@ def stage2_report(cfg: Stage2Config, st: Stage2State) -> dict[str, Tensor | str]
 def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened: bool, learn: bool,
                  in_dim: int | None = None) -> int:
     """FLOP (multiply-add = 2) of one stage-2 step for one env in the learning phase: whitening (r·A·C·W with
-    R = ``in_dim``, default D), projection, HMM prior, basis update and transition EM."""
+    R = ``in_dim``, default D), projection, HMM prior, basis update and transition EM; ``dim`` is the dimension
+    stage 2 learns in (k with ``pca_dim`` = k)."""
     bp, mk = n_patches, 2 * n_nodes
     f = 2 * bp * dim * mk + 2 * bp * n_nodes * n_nodes  # projection + HMM prior (γ̂ A)
     if whitened:
@@ -321,7 +352,7 @@ def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened
 
 
 __all__ = [
-    "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "phase",
-    "prepare_input", "reset_streams", "reset_window", "stage2_flops", "stage2_input", "stage2_encode", "stage2_report", "stage2_step",
-    "whitening_matrix",
+    "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "phase", "prepare_input",
+    "reset_streams", "reset_window", "restrict_bases", "stage2_encode", "stage2_flops", "stage2_input", "stage2_report",
+    "stage2_step", "whitening_matrix",
 ]

@@ -9,6 +9,7 @@ acceleration (:func:`learner_step`) -> the world moves. The loop around it is :m
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Literal
@@ -304,10 +305,11 @@ def check_finite(cfg: TrainConfig, st: LearnerState, decision: Decision) -> str 
         "critic weights": st.nac.critic,
     }
     for name, value in checks.items():
-        if not bool(torch.isfinite(value).all()):
+        largest = float(torch.linalg.vector_norm(value, float("inf")))  # one pass; NaN if any entry is NaN
+        if not math.isfinite(largest):
             return f"{name} became NaN or infinite"
-        if float(value.abs().max()) > cfg.divergence_limit:
-            return f"{name} diverged (|value| = {float(value.abs().max()):.3g} > {cfg.divergence_limit:g})"
+        if largest > cfg.divergence_limit:
+            return f"{name} diverged (|value| = {largest:.3g} > {cfg.divergence_limit:g})"
     return None
 
 

@@ -1,4 +1,7 @@
-"""Learn layer, checkpoint migration: older checkpoints' learners brought to today's layout (version 4), in one place.
+"""Learn layer, checkpoint migration: older checkpoints' learners brought to today's layout (version 5), in one place.
+
+Version 5 adds the stage-2 lift of the PCA-reduced input (``Stage2State.lift``, encoder/stage2.py); :func:`migrate_v4`
+gives older files the empty lift of the full input, which is what they were trained with.
 
 Version 4 adds the policy for the dark (``NacState.dark_theta``, control/dark.py); :func:`migrate_v3` starts it at
 the checkpoint's θ, so an older run branched with ``dark_policy_step`` > 0 distils it from there, starting from the
@@ -10,7 +13,7 @@ at the checkpoint's θ, so an older run resumed or branched with ``actor_average
 Version 1 was written while the learner's layout still changed: files from before the trial axis hold one step
 counter for all scales, one stage-2 reset flag per env, normaliser statistics and a policy stream without a trial
 axis; files from before ``td_normalise`` lack E[δ²]. Version-1 files written later already have the version-2
-layout, and this leaves them as they are. Version 1 is brought to 2, then 2 to 3 and 3 to 4, and version 4 is
+layout, and this leaves them as they are. Version 1 is brought to 2, then 2 to 3, 3 to 4 and 4 to 5, and version 5 is
 required of every file after that, so the learner's loaders (:func:`pursuit.learn.run.load_learner_state`,
 :func:`pursuit.encoder.pathway.load_state`) hold no special cases. (:func:`pursuit.encoder.gassom.load_state` still
 fills in what a shipped stage-1 bases file leaves out, a per-scale step counter and the transition statistics: that
@@ -23,6 +26,15 @@ from typing import Any
 
 import torch
 from torch import Tensor
+
+
+def migrate_v4(data: dict[str, Any]) -> dict[str, Any]:
+    """A version-4 checkpoint as version 5: stage 2 (where there is one) has the empty lift of the full input."""
+    out = {**data, "version": 5}
+    if "learner" in data and "stage2" in data["learner"]["encoder"]:
+        enc = data["learner"]["encoder"]
+        out["learner"] = {**data["learner"], "encoder": {**enc, "stage2": {**enc["stage2"], "lift": torch.zeros(0)}}}
+    return out
 
 
 def migrate_v3(data: dict[str, Any]) -> dict[str, Any]:

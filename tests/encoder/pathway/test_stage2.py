@@ -64,7 +64,7 @@ def test_folded_whitening_is_exact():
     for _ in range(4):
         _, st = s2.stage2_step(cfg, st, torch.randn(2, 2, 5, 12, generator=g))
     r = torch.randn(2, 2, 5, 12, generator=g)
-    w = s2.whitening_matrix(st.cov, st.cov_count, cfg.whiten_eps)
+    w, _ = s2.whitening_matrix(st.cov, st.cov_count, cfg.whiten_eps)
     ref = gs.normalise(r @ a_map[None]) @ w[None]  # W symmetric
     ref = ref / ref.norm(dim=-1, keepdim=True)
     assert torch.allclose(s2.prepare_input(st, r, whitened=True), ref, atol=1e-4)

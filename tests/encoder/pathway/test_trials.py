@@ -10,12 +10,15 @@ from pursuit.encoder import stage2 as s2
 
 from .gratings import gabor_stage1, grating_windows
 
-FORMS = [("predictive", "full"), ("predictive", "span"), ("no_prediction", "full"), ("sparse_coding", "full")]
+FORMS = [("predictive", "full"), ("predictive", "span"), ("predictive", "pca"), ("no_prediction", "full"),
+         ("sparse_coding", "full")]
 
 
 def _cfg(arch: str, form: str) -> pw.EncoderConfig:
-    st2 = s2.Stage2Config(n_nodes=16, warmup_it=2, burnin_it=3, belief_reset_it=7)
-    return pw.EncoderConfig(architecture=arch, stage2=st2, sparse=pw.sc.SparseConfig(n_atoms=16), stage2_form=form)
+    """``form`` "pca": the full form on the top 32 principal directions (``stage2.pca_dim``)."""
+    st2 = s2.Stage2Config(n_nodes=16, warmup_it=2, burnin_it=3, belief_reset_it=7, pca_dim=32 if form == "pca" else 0)
+    return pw.EncoderConfig(architecture=arch, stage2=st2, sparse=pw.sc.SparseConfig(n_atoms=16),
+                            stage2_form="full" if form == "pca" else form)
 
 
 def _assert_same_state(a, b, where=""):
