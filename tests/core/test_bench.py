@@ -54,3 +54,23 @@ def test_bench_world_times_a_texture_change():
     assert out["texture_change_ms"] > 0 and out["env_step_ms"] > 0 and out["render_window_ms"] > 0
     per_it = out["texture_change_ms"] / WorldConfig().schedule.reset_it  # one change per reset period
     assert out["texture_change_ms_per_it"] == per_it
+
+
+def test_the_training_limit_follows_the_settings_the_bench_is_given():
+    """``pursuit bench --set``: the limit is the arithmetic of the learner that is timed (here the PCA-reduced
+    stage-2 input, which at k = 1024 is the full form's arithmetic and shrinks with k)."""
+    from pursuit.bench import _add_limits
+    from pursuit.encoder.cost import encoder_flops
+    from pursuit.encoder.pathway import EncoderConfig
+    from pursuit.encoder.stage2 import Stage2Config
+
+    def limit(*overrides):
+        report = {"machine": {"matmul_encoder_shape_gflops": 100.0}, "world": {"mujoco": {"render_window_ms": 2.0}},
+                  "training": {"mujoco": {"backend": "mujoco", "world_processes": False, "iteration_ms": 30.0}}}
+        _add_limits(report, overrides)
+        return report["training"]["mujoco"]["limit_ms"]
+
+    full = encoder_flops(EncoderConfig())
+    assert encoder_flops(EncoderConfig(stage2=Stage2Config(pca_dim=1024))) == full
+    assert math.isclose(limit(), full / 1e8 + 2.0)  # FLOP at 100 GFLOP/s, in ms, plus the render
+    assert limit("learner.encoder.stage2.pca_dim=256") < limit("learner.encoder.stage2.pca_dim=512") < limit()
