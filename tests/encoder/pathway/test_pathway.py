@@ -98,11 +98,11 @@ def test_bench_encoder_runs():
     assert stage1["limit_ms"] > 0 and stage1["ratio_to_limit"] > 0
 
 
-@pytest.mark.parametrize("architecture", ["predictive", "no_prediction"])
-def test_the_counted_arithmetic_is_the_arithmetic_that_runs(architecture):
+@pytest.mark.parametrize("architecture, pca_dim", [("predictive", 0), ("no_prediction", 0), ("predictive", 256)])
+def test_the_counted_arithmetic_is_the_arithmetic_that_runs(architecture, pca_dim):
     """encoder_flops counts the matrix work from the shapes; the products one learning step dispatches, recorded,
-    add up to the same (the rest of the count is O(D·N) orthonormalisation)."""
-    cfg = pw.EncoderConfig(architecture=architecture)
+    add up to the same (the rest of the count is O(D·N) orthonormalisation); also on the PCA-reduced input."""
+    cfg = pw.EncoderConfig(architecture=architecture, stage2=s2.Stage2Config(pca_dim=pca_dim))
     step = cost._bench_parts(cfg, torch.Generator().manual_seed(0), torch.device("cpu"))["encoder_ms"]
     recorded = sum(g.flops for g in cost.record_gemms(step))
     assert recorded == pytest.approx(cost.encoder_flops(cfg), rel=0.01)
