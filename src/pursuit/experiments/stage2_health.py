@@ -38,7 +38,7 @@ def stage2_health(run_cfg: Any, learner_state: Any) -> dict[str, Any]:
     st = learner_state.encoder.stage2
     if st is None:
         raise ValueError("this learner has no stage 2 (sparse-coding pathway)")
-    bases = st.gassom.bases  # (S,M,D,2): overlaps are invariant to the span form's isometric lift
+    bases = st.gassom.bases  # (S,M,D,2): overlaps are invariant to the isometric lifts (span form, PCA-reduced input)
     c2 = pathway.stage2_config(run_cfg.learner.encoder)
     return {
         "overlap": [float(v) for v in mean_overlap(bases)],
