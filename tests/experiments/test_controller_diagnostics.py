@@ -3,8 +3,16 @@
 import json
 
 import numpy as np
+import pytest
 
-from pursuit.experiments.controller_diagnostics import diagnose, format_report, reward_vs_slip, ridge_r2
+from pursuit.experiments.controller_diagnostics import (
+    diagnose,
+    format_report,
+    realised_returns,
+    return_fit,
+    reward_vs_slip,
+    ridge_r2,
+)
 
 
 def test_ridge_r2_high_for_a_linear_read_out_and_low_for_noise():
@@ -13,6 +21,36 @@ def test_ridge_r2_high_for_a_linear_read_out_and_low_for_noise():
     y = np.c_[x @ rng.normal(size=30) + 0.1 * rng.normal(size=2000), rng.normal(size=2000)]
     r2 = ridge_r2(x, y)
     assert r2[0] > 0.95 and abs(r2[1]) < 0.05
+
+
+def test_realised_returns_sum_the_discounted_differential_rewards_that_follow():
+    reward = np.array([9.0, 1.0, 2.0, 4.0])  # reward[0] is the step before: not part of any return
+    g = realised_returns(reward, discount=0.5, average_reward=1.0)
+    assert g.tolist() == [0.0 + 0.5 * 1.0 + 0.25 * 3.0, 1.0 + 0.5 * 3.0, 3.0]
+
+
+def test_return_fit_tells_a_critic_that_knows_the_value_from_one_that_does_not():
+    # i.i.d. states, r(t + 1) = w·f(s_t) + noise: V(s) = w·f(s) − J exactly (the next state's value averages 0)
+    rng = np.random.default_rng(1)
+    f = rng.normal(size=(3000, 8))
+    w = rng.normal(size=8)
+    reward = np.r_[0.0, f[:-1] @ w + 0.5 * rng.normal(size=2999)]
+    true_value = f @ w
+    good = return_fit([f], [true_value], [reward], discount=0.3, average_reward=0.0)
+    zero = return_fit([f], [np.zeros(3000)], [reward], discount=0.3, average_reward=0.0)
+    assert good["critic_return_r2"] > 0.8 and good["critic_return_corr"] > 0.9
+    assert zero["critic_return_r2"] <= 0.0 and np.isnan(zero["critic_return_corr"])
+    assert good["linear_return_r2"] > 0.8  # the ceiling is the features'
+    assert good["n_samples"] == 3000 - 1 - 6  # 0.3^6 < 1e-3: the truncated tail is dropped
+    # a return that depends on |slip| only: the quadratic slip terms explain it, linear features of the slip do not
+    slip = rng.normal(size=(3000, 2))
+    by_slip = np.r_[0.0, -np.linalg.norm(slip[:-1], axis=1)]
+    fit = return_fit([slip], [np.zeros(3000)], [by_slip], discount=0.0, average_reward=0.0, slips=[slip])
+    assert fit["slip_return_r2"] > 0.99 and fit["linear_return_r2"] < 0.05 and fit["features_and_slip_return_r2"] > 0.99
+    with pytest.raises(ValueError, match="discount"):
+        return_fit([f], [true_value], [reward], discount=1.0, average_reward=0.0)
+    with pytest.raises(ValueError, match="too few"):
+        return_fit([f[:12]], [true_value[:12]], [reward[:12]], discount=0.3, average_reward=0.0)
 
 
 def test_reward_vs_slip_bins_by_magnitude():

@@ -198,3 +198,13 @@ def test_an_actor_that_does_not_fit_the_encoders_features_is_refused_by_name():
     with pytest.raises(ConfigError, match="gives 64 visual features"):
         short_config('learner.encoder.architecture="sparse_coding"', "learner.encoder.sparse.n_atoms=32")
     assert short_config(*PAPER_SIZE).learner.controller.actor.n_visual == 512
+
+
+def test_the_critic_report_drives_a_real_checkpoint_and_fits_its_returns(uninterrupted):
+    from pursuit.experiments.controller_diagnostics import critic_report
+
+    out = critic_report(uninterrupted(), n_trajectories=2, length_it=30)
+    assert out["iteration"] == 120 and out["n_samples"] == 2 * (30 - 2 - 6)  # T − 1 steps, minus the tail of 0.3⁶
+    assert all(np.isfinite(out[k]) for k in ("critic_return_r2", "critic_return_corr", "linear_return_r2", "return_sd",
+                                             "slip_return_r2", "features_and_slip_return_r2"))
+

@@ -41,16 +41,18 @@ def analysis_dir(run_dir: Path) -> Path:
     return path
 
 
-def load_run_checkpoint(run_dir: Path, iteration: int | None = None):
+def load_run_checkpoint(run_dir: Path, iteration: int | None = None, tested_actor: bool = True):
     """(RunConfig, LearnerState, iteration) of an evaluation checkpoint (default: the last), with the actor that
-    evaluations test (:func:`pursuit.learn.evaluate.evaluated_learner`)."""
+    evaluations test (:func:`pursuit.learn.evaluate.evaluated_learner`), or with ``tested_actor`` False the actor
+    θ as it acted in training."""
     checkpoints = list_eval_checkpoints(run_dir)
     if not checkpoints:
         raise FileNotFoundError(f"{run_dir} holds no evaluation checkpoints (checkpoints/eval_*.pt)")
     it = max(checkpoints) if iteration is None else iteration
     data = load_checkpoint(checkpoints[it], kind="evaluation")
     cfg = from_dict(RunConfig, data["config"])
-    return cfg, evaluated_learner(cfg.learner, load_learner_state(data["learner"])), it
+    learner = load_learner_state(data["learner"])
+    return cfg, evaluated_learner(cfg.learner, learner) if tested_actor else learner, it
 
 
 def _write_json(path: Path, payload: dict) -> None:

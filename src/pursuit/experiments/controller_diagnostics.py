@@ -6,12 +6,17 @@ while it trained, and two measurements of a checkpoint's features that say what 
   normaliser's drift (RMS of the z-scored φ_v; 1 when the statistics match the data), per window;
 * from the checkpoint, on recorded closed-loop data (test-like trajectories of their own seed, the oracle plus
   random actions, the learner frozen): the held-out ridge R² of the signed slip from φ_v (how well the features
-  the actor gets carry the slip), and the reward against the slip (how sharply the reward sees it).
+  the actor gets carry the slip), and the reward against the slip (how sharply the reward sees it);
+* from the checkpoint, with θ driving as in training (sampled, sighted, the learner frozen): how well the linear
+  critic predicts the returns its TD target estimates, beside the best linear fit of those returns on the same
+  features (docs/controller.md, "Diagnostics": can a linear critic on f(s) represent the value, and has it).
 """
 
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +79,98 @@ def feature_report(run_dir: str | Path, iteration: int | None = None, n_trajecto
             "reward_vs_slip_hand": reward_vs_slip(data.reward.double().numpy(), slip)}
 
 
+def realised_returns(reward: np.ndarray, discount: float, average_reward: float) -> np.ndarray:
+    """G_t = Σ_{k≥1} ξ^{k−1} (r(t+k) − J), the differential return that the critic's TD target
+    r − J + ξ V(s') estimates for V(s_t) (control/nac.py), along one trajectory: (T,) -> (T−1,). ``reward[t]`` is
+    r(t), the reward seen at step t for the action of step t − 1, so ``reward[0]`` is not used."""
+    g = np.zeros(len(reward) - 1)
+    acc = 0.0
+    for t in range(len(reward) - 2, -1, -1):  # a loop over time, T ≈ 10³: an analysis, not a hot path
+        acc = reward[t + 1] - average_reward + discount * acc
+        g[t] = acc
+    return g
+
+
+def _slip_terms(slip: np.ndarray) -> np.ndarray:
+    """Quadratic terms of the slip (N, 2) deg/sample, and its magnitude: what a value of |slip| needs. (N, 6)"""
+    return np.c_[slip, slip**2, slip[:, :1] * slip[:, 1:], np.linalg.norm(slip, axis=1)]
+
+
+def return_fit(features: list[np.ndarray], values: list[np.ndarray], rewards: list[np.ndarray], discount: float,
+               average_reward: float, slips: list[np.ndarray] | None = None) -> dict:
+    """How well the critic's values V(s_t) predict the realised returns G_t (:func:`realised_returns`), and the
+    held-out R² of the best linear (ridge) fit of G_t on the same features with a bias, its ceiling.
+
+    Args:
+        features, values, rewards: per trajectory, f(s_t) (T, F), V(s_t) (T,) and r(t) (T,).
+        discount: ξ; average_reward: J, the critic's average-reward estimate.
+        slips: per trajectory, the slip seen at step t (T, 2) deg/sample; with it also the held-out R² of G on the
+            slip's quadratic terms (``slip_return_r2``: a value that knew the slip) and on those and f together
+            (``features_and_slip_return_r2``: what the features miss of it).
+
+    Returns the R² and correlation of V against G, the ceilings, the means of G and V and the sample count. Each
+    trajectory's last steps are dropped, where the truncated sum misses more than 1e-3 of a reward's weight."""
+    if not 0.0 <= discount < 1.0:
+        raise ValueError(f"discount must be in [0, 1) for a truncated return, got {discount}")
+    tail = 1 if discount == 0 else math.ceil(math.log(1e-3) / math.log(discount))
+    keep = [max(len(rew) - 1 - tail, 0) for rew in rewards]
+    g = np.concatenate([realised_returns(rew, discount, average_reward)[:n] for rew, n in zip(rewards, keep, strict=True)])
+    v, f = (np.concatenate([a[:n] for a, n in zip(arrays, keep, strict=True)]) for arrays in (values, features))
+    if len(g) < 10:
+        raise ValueError(f"{len(g)} usable samples are too few for a fit; use longer or more trajectories")
+    var, ones = g.var(), np.ones((len(g), 1))
+    out = {"n_samples": len(g), "critic_return_r2": float(1 - np.mean((g - v) ** 2) / var),
+           "critic_return_corr": float(np.corrcoef(v, g)[0, 1]) if v.std() > 0 else float("nan"),  # a constant V
+           "linear_return_r2": ridge_r2(np.c_[f, ones], g[:, None])[0],
+           "return_mean": float(g.mean()), "value_mean": float(v.mean()), "return_sd": float(np.sqrt(var))}
+    if slips is not None:
+        terms = _slip_terms(np.concatenate([a[:n] for a, n in zip(slips, keep, strict=True)]))
+        out["slip_return_r2"] = ridge_r2(np.c_[terms, ones], g[:, None], lam=1e-6)[0]
+        out["features_and_slip_return_r2"] = ridge_r2(np.c_[f, terms, ones], g[:, None])[0]
+    return out
+
+
+def critic_report(run_dir: str | Path, iteration: int | None = None, n_trajectories: int = 4, length_it: int = 500,
+                  seed: int = 11) -> dict:
+    """:func:`return_fit` for one evaluation checkpoint, on test-like trajectories of their own seed with θ (the
+    actor as it acted in training, not θ̄) choosing sampled actions on the real φ_v, the learner frozen. In
+    training some steps may be blind (``controller.visual_dropout``), so the critic learnt the value of a mixture;
+    this measures it on the sighted policy's states."""
+    from pursuit.control.nac import critic_value
+    from pursuit.experiments.analyses import load_run_checkpoint
+    from pursuit.learn.evaluate import EvalConfig, frozen_learner_config, test_cases
+    from pursuit.learn.loop import learner_step, observation_tensors
+    from pursuit.rng import torch_stream
+    from pursuit.world.scene import World
+
+    cfg, learner, it = load_run_checkpoint(Path(run_dir), iteration, tested_actor=False)
+    lcfg = frozen_learner_config(cfg.learner)
+    world = World(cfg.world, seed=cfg.seed)
+    traces: dict[str, list] = {"features": [], "values": [], "rewards": [], "slips": []}
+    try:
+        cases = test_cases(EvalConfig(n_trajectories=n_trajectories, length_it=length_it, test_seed=seed), world)
+        for i, case in enumerate(cases):
+            st = replace(learner, policy_gens=(torch_stream(seed + i, "critic.policy"),))
+            step = world.start_test(case.arm_deg, case.texture_index, case.distance_m, case.wrist_deg)
+            rows: dict[str, list] = {k: [] for k in traces}
+            for _ in range(len(case.arm_deg) - 1):
+                decision, st = learner_step(lcfg, st, *observation_tensors([step]), learn=False)
+                rows["features"].append(st.features_prev[0].double().numpy())
+                rows["values"].append(float(critic_value(st.nac, st.features_prev)[0]))
+                rows["rewards"].append(float(decision.reward[0]))
+                rows["slips"].append(step.foveated_slip_deg())
+                step = world.step(decision.actions[0])
+            world.end_test()
+            for k, rows_k in rows.items():
+                traces[k].append(np.asarray(rows_k, dtype=np.float64))
+    finally:
+        world.close()
+    fit = return_fit(**traces, discount=cfg.learner.controller.discount,
+                     average_reward=float(learner.nac.average_reward[0]))
+    return {"iteration": it, "discount": cfg.learner.controller.discount,
+            "average_reward": float(learner.nac.average_reward[0]), **fit}
+
+
 def plot_windows(rows: list[dict], path: Path) -> Path:
     """Four panels against iterations: RMSE (with the still eye), gain, entropy and pmax, pathway logit SDs."""
     import matplotlib
@@ -118,6 +215,7 @@ def diagnose(run_dir: str | Path, features: bool = True, iteration: int | None =
     out = {"windows": rows, "plot": str(plot_windows(rows, run_dir / "diagnostics.png"))}
     if features:
         out["features"] = feature_report(run_dir, iteration)
+        out["critic"] = critic_report(run_dir, iteration)
     (run_dir / "diagnostics.json").write_text(json.dumps(out, indent=1))
     return out
 
@@ -135,5 +233,12 @@ def format_report(out: dict, last: int = 12) -> str:
                      f"{f['slip_readout_r2_pan']:.3f}, tilt {f['slip_readout_r2_tilt']:.3f} ({f['n_samples']} samples)")
         lines.append("reward against |slip| on the hand: " + ", ".join(
             f"[{b['slip_low']:g}, {b['slip_high']:g}) {b['reward']:.3f}" for b in f["reward_vs_slip_hand"]))
+    if "critic" in out:
+        c = out["critic"]
+        lines.append(f"critic on θ's own returns (ξ = {c['discount']:g}, {c['n_samples']} samples): R² "
+                     f"{c['critic_return_r2']:.3f} (correlation {c['critic_return_corr']:.3f}); held-out linear fits: "
+                     f"on the same features {c['linear_return_r2']:.3f}, on the slip's quadratic terms "
+                     f"{c['slip_return_r2']:.3f}, on both {c['features_and_slip_return_r2']:.3f}; mean return "
+                     f"{c['return_mean']:.3f} (SD {c['return_sd']:.3f}), mean value {c['value_mean']:.3f}")
     lines.append(f"plot: {out['plot']}")
     return "\n".join(lines)
