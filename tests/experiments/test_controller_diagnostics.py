@@ -47,6 +47,11 @@ def test_return_fit_tells_a_critic_that_knows_the_value_from_one_that_does_not()
     by_slip = np.r_[0.0, -np.linalg.norm(slip[:-1], axis=1)]
     fit = return_fit([slip], [np.zeros(3000)], [by_slip], discount=0.0, average_reward=0.0, slips=[slip])
     assert fit["slip_return_r2"] > 0.99 and fit["linear_return_r2"] < 0.05 and fit["features_and_slip_return_r2"] > 0.99
+    # the slip after the action decides the return: the action's terms explain what the slip alone does not
+    acc = rng.choice([-0.8, 0.0, 0.8], size=(3000, 2))
+    by_action = np.r_[0.0, -np.linalg.norm(slip[:-1] - acc[:-1], axis=1)]
+    fit = return_fit([slip], [np.zeros(3000)], [by_action], 0.0, 0.0, slips=[slip], accelerations=[acc])
+    assert fit["slip_and_action_return_r2"] > 0.99 and fit["slip_return_r2"] < 0.9
     with pytest.raises(ValueError, match="discount"):
         return_fit([f], [true_value], [reward], discount=1.0, average_reward=0.0)
     with pytest.raises(ValueError, match="too few"):

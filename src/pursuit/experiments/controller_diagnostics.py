@@ -97,7 +97,8 @@ def _slip_terms(slip: np.ndarray) -> np.ndarray:
 
 
 def return_fit(features: list[np.ndarray], values: list[np.ndarray], rewards: list[np.ndarray], discount: float,
-               average_reward: float, slips: list[np.ndarray] | None = None) -> dict:
+               average_reward: float, slips: list[np.ndarray] | None = None,
+               accelerations: list[np.ndarray] | None = None) -> dict:
     """How well the critic's values V(s_t) predict the realised returns G_t (:func:`realised_returns`), and the
     held-out R² of the best linear (ridge) fit of G_t on the same features with a bias, its ceiling.
 
@@ -107,6 +108,10 @@ def return_fit(features: list[np.ndarray], values: list[np.ndarray], rewards: li
         slips: per trajectory, the slip seen at step t (T, 2) deg/sample; with it also the held-out R² of G on the
             slip's quadratic terms (``slip_return_r2``: a value that knew the slip) and on those and f together
             (``features_and_slip_return_r2``: what the features miss of it).
+        accelerations: per trajectory, the eye acceleration chosen at step t (T, 2) deg/sample²; with ``slips``
+            also the R² on the quadratic terms of the slip and of slip − acceleration (``slip_and_action_return_r2``).
+            Its excess over ``slip_return_r2`` is the share of the return that the action decides: the signal in
+            the TD error that the actor learns from, the rest of which is noise to it.
 
     Returns the R² and correlation of V against G, the ceilings, the means of G and V and the sample count. Each
     trajectory's last steps are dropped, where the truncated sum misses more than 1e-3 of a reward's weight."""
@@ -127,6 +132,11 @@ def return_fit(features: list[np.ndarray], values: list[np.ndarray], rewards: li
         terms = _slip_terms(np.concatenate([a[:n] for a, n in zip(slips, keep, strict=True)]))
         out["slip_return_r2"] = ridge_r2(np.c_[terms, ones], g[:, None], lam=1e-6)[0]
         out["features_and_slip_return_r2"] = ridge_r2(np.c_[f, terms, ones], g[:, None])[0]
+        if accelerations is not None:
+            slip = terms[:, :2]
+            acc = np.concatenate([a[:n] for a, n in zip(accelerations, keep, strict=True)])
+            both = np.c_[terms, _slip_terms(slip - acc), ones]
+            out["slip_and_action_return_r2"] = ridge_r2(both, g[:, None], lam=1e-6)[0]
     return out
 
 
@@ -139,14 +149,14 @@ def critic_report(run_dir: str | Path, iteration: int | None = None, n_trajector
     from pursuit.control.nac import critic_value
     from pursuit.experiments.analyses import load_run_checkpoint
     from pursuit.learn.evaluate import EvalConfig, frozen_learner_config, test_cases
-    from pursuit.learn.loop import learner_step, observation_tensors
+    from pursuit.learn.loop import ACCELERATIONS, learner_step, observation_tensors
     from pursuit.rng import torch_stream
     from pursuit.world.scene import World
 
     cfg, learner, it = load_run_checkpoint(Path(run_dir), iteration, tested_actor=False)
     lcfg = frozen_learner_config(cfg.learner)
     world = World(cfg.world, seed=cfg.seed)
-    traces: dict[str, list] = {"features": [], "values": [], "rewards": [], "slips": []}
+    traces: dict[str, list] = {"features": [], "values": [], "rewards": [], "slips": [], "accelerations": []}
     try:
         cases = test_cases(EvalConfig(n_trajectories=n_trajectories, length_it=length_it, test_seed=seed), world)
         for i, case in enumerate(cases):
@@ -159,6 +169,7 @@ def critic_report(run_dir: str | Path, iteration: int | None = None, n_trajector
                 rows["values"].append(float(critic_value(st.nac, st.features_prev)[0]))
                 rows["rewards"].append(float(decision.reward[0]))
                 rows["slips"].append(step.foveated_slip_deg())
+                rows["accelerations"].append(ACCELERATIONS[decision.actions[0]])
                 step = world.step(decision.actions[0])
             world.end_test()
             for k, rows_k in rows.items():
@@ -238,7 +249,8 @@ def format_report(out: dict, last: int = 12) -> str:
         lines.append(f"critic on θ's own returns (ξ = {c['discount']:g}, {c['n_samples']} samples): R² "
                      f"{c['critic_return_r2']:.3f} (correlation {c['critic_return_corr']:.3f}); held-out linear fits: "
                      f"on the same features {c['linear_return_r2']:.3f}, on the slip's quadratic terms "
-                     f"{c['slip_return_r2']:.3f}, on both {c['features_and_slip_return_r2']:.3f}; mean return "
+                     f"{c['slip_return_r2']:.3f}, on both {c['features_and_slip_return_r2']:.3f}, on the slip's and the "
+                     f"action's {c['slip_and_action_return_r2']:.3f}; mean return "
                      f"{c['return_mean']:.3f} (SD {c['return_sd']:.3f}), mean value {c['value_mean']:.3f}")
     lines.append(f"plot: {out['plot']}")
     return "\n".join(lines)
