@@ -1,5 +1,5 @@
 """Experiments, controller diagnostics (``pursuit diagnose RUN``; docs/controller.md): what the controller logged
-while it trained, and two measurements of a checkpoint's features that say what it could have learnt.
+while it trained, and measurements of a checkpoint that say what it could have learnt.
 
 * from ``metrics.jsonl``: closed-loop gain and its correlation per axis, policy entropy and top-action
   probability, the logit SD each pathway contributes, the TD error, the advantage-fit residual and the visual
