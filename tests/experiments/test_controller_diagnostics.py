@@ -76,6 +76,14 @@ def test_diagnose_windows_only(tmp_path):
     assert (tmp_path / "diagnostics.png").stat().st_size > 0 and "2000" in format_report(out)
 
 
+def test_the_report_prints_the_critics_figures():
+    critic = {"discount": 0.3, "n_samples": 1968, "critic_return_r2": 0.16, "critic_return_corr": 0.645,
+              "linear_return_r2": 0.441, "slip_return_r2": 0.336, "features_and_slip_return_r2": 0.452,
+              "slip_and_action_return_r2": 0.354, "return_mean": 0.18, "return_sd": 0.236, "value_mean": 0.061}
+    text = format_report({"windows": [], "plot": "p.png", "critic": critic})
+    assert "R² 0.160 (correlation 0.645)" in text and "on the slip's and the action's 0.354" in text
+
+
 def test_diagnose_runs_with_the_runs_own_thread_count(tmp_path):
     """Analyses side by side must not oversubscribe the cores: the command takes train.threads from the run."""
     import torch
