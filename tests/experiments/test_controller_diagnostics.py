@@ -19,8 +19,9 @@ def test_ridge_r2_high_for_a_linear_read_out_and_low_for_noise():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(2000, 30))
     y = np.c_[x @ rng.normal(size=30) + 0.1 * rng.normal(size=2000), rng.normal(size=2000)]
-    r2 = ridge_r2(x, y)
-    assert r2[0] > 0.95 and abs(r2[1]) < 0.05
+    for folds in (0, 5):  # one split, or every sample predicted from the other folds
+        r2 = ridge_r2(x, y, folds=folds)
+        assert r2[0] > 0.95 and abs(r2[1]) < 0.05
 
 
 def test_realised_returns_sum_the_discounted_differential_rewards_that_follow():
@@ -52,6 +53,9 @@ def test_return_fit_tells_a_critic_that_knows_the_value_from_one_that_does_not()
     by_action = np.r_[0.0, -np.linalg.norm(slip[:-1] - acc[:-1], axis=1)]
     fit = return_fit([slip], [np.zeros(3000)], [by_action], 0.0, 0.0, slips=[slip], accelerations=[acc])
     assert fit["slip_and_action_return_r2"] > 0.99 and fit["slip_return_r2"] < 0.9
+    # ξ = 0 and V = 0: δ_t = r(t+1), which the action decides as much as the return; the features (the slip) do not
+    assert abs(fit["td_action_r2"] - (fit["slip_and_action_return_r2"] - fit["slip_return_r2"])) < 1e-9
+    assert fit["td_state_r2"] < 0.05 and fit["td_sd"] > 0
     with pytest.raises(ValueError, match="discount"):
         return_fit([f], [true_value], [reward], discount=1.0, average_reward=0.0)
     with pytest.raises(ValueError, match="too few"):
@@ -79,9 +83,11 @@ def test_diagnose_windows_only(tmp_path):
 def test_the_report_prints_the_critics_figures():
     critic = {"discount": 0.3, "n_samples": 1968, "critic_return_r2": 0.16, "critic_return_corr": 0.645,
               "linear_return_r2": 0.441, "slip_return_r2": 0.336, "features_and_slip_return_r2": 0.452,
-              "slip_and_action_return_r2": 0.354, "return_mean": 0.18, "return_sd": 0.236, "value_mean": 0.061}
+              "slip_and_action_return_r2": 0.354, "return_mean": 0.18, "return_sd": 0.236, "value_mean": 0.061,
+              "td_mean": 0.084, "td_sd": 0.162, "td_state_r2": 0.009, "td_action_r2": 0.173}
     text = format_report({"windows": [], "plot": "p.png", "critic": critic})
     assert "R² 0.160 (correlation 0.645)" in text and "on the slip's and the action's 0.354" in text
+    assert "that the action decides 0.173 (the actor's signal)" in text
 
 
 def test_diagnose_runs_with_the_runs_own_thread_count(tmp_path):

@@ -205,6 +205,7 @@ def test_the_critic_report_drives_a_real_checkpoint_and_fits_its_returns(uninter
 
     out = critic_report(uninterrupted(), n_trajectories=2, length_it=30)
     assert out["iteration"] == 120 and out["n_samples"] == 2 * (30 - 2 - 6)  # T − 1 steps, minus the tail of 0.3⁶
-    assert all(np.isfinite(out[k]) for k in ("critic_return_r2", "critic_return_corr", "linear_return_r2", "return_sd",
-                                             "slip_return_r2", "features_and_slip_return_r2", "slip_and_action_return_r2"))
+    keys = ("critic_return_r2", "critic_return_corr", "linear_return_r2", "return_sd", "slip_return_r2",
+            "features_and_slip_return_r2", "slip_and_action_return_r2", "td_sd", "td_state_r2", "td_action_r2")
+    assert all(np.isfinite(out[k]) for k in keys)
 

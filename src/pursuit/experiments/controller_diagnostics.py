@@ -37,14 +37,23 @@ def window_table(run_dir: str | Path) -> list[dict]:
              **{k: r.get(k, float("nan")) for k in WINDOW_KEYS}} for r in rows]
 
 
-def ridge_r2(x: np.ndarray, y: np.ndarray, lam: float = 10.0, train_frac: float = 0.7, seed: int = 0) -> list[float]:
-    """Held-out R² of a ridge regression from x (N, D) to each column of y (N, K), random split."""
+def ridge_r2(x: np.ndarray, y: np.ndarray, lam: float = 10.0, train_frac: float = 0.7, seed: int = 0,
+             folds: int = 0) -> list[float]:
+    """Held-out R² of a ridge regression from x (N, D) to each column of y (N, K): one random split
+    (``train_frac``), or with ``folds`` > 1 every sample predicted by the fit on the other folds, which is steadier
+    where a few large samples decide a small R² (the TD error's)."""
     idx = np.random.default_rng(seed).permutation(len(x))
-    n = int(train_frac * len(x))
-    tr, te = idx[:n], idx[n:]
-    w = np.linalg.solve(x[tr].T @ x[tr] + lam * np.eye(x.shape[1]), x[tr].T @ y[tr])
-    resid = y[te] - x[te] @ w
-    return [float(1 - resid[:, k].var() / y[te, k].var()) for k in range(y.shape[1])]
+    if folds <= 1:
+        n = int(train_frac * len(x))
+        tr, te = idx[:n], idx[n:]
+        w = np.linalg.solve(x[tr].T @ x[tr] + lam * np.eye(x.shape[1]), x[tr].T @ y[tr])
+        resid = y[te] - x[te] @ w
+        return [float(1 - resid[:, k].var() / y[te, k].var()) for k in range(y.shape[1])]
+    pred = np.empty_like(y, dtype=np.float64)
+    for fold in range(folds):
+        te, tr = idx[fold::folds], np.concatenate([idx[f::folds] for f in range(folds) if f != fold])
+        pred[te] = x[te] @ np.linalg.solve(x[tr].T @ x[tr] + lam * np.eye(x.shape[1]), x[tr].T @ y[tr])
+    return [float(1 - np.mean((y[:, k] - pred[:, k]) ** 2) / y[:, k].var()) for k in range(y.shape[1])]
 
 
 def reward_vs_slip(reward: np.ndarray, slip: np.ndarray, edges=(0, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2, 6.4)) -> list[dict]:
@@ -100,7 +109,7 @@ def return_fit(features: list[np.ndarray], values: list[np.ndarray], rewards: li
                average_reward: float, slips: list[np.ndarray] | None = None,
                accelerations: list[np.ndarray] | None = None) -> dict:
     """How well the critic's values V(s_t) predict the realised returns G_t (:func:`realised_returns`), and the
-    held-out R² of the best linear (ridge) fit of G_t on the same features with a bias, its ceiling.
+    held-out R² (5-fold) of the best linear (ridge) fit of G_t on the same features with a bias, its ceiling.
 
     Args:
         features, values, rewards: per trajectory, f(s_t) (T, F), V(s_t) (T,) and r(t) (T,).
@@ -109,12 +118,15 @@ def return_fit(features: list[np.ndarray], values: list[np.ndarray], rewards: li
             slip's quadratic terms (``slip_return_r2``: a value that knew the slip) and on those and f together
             (``features_and_slip_return_r2``: what the features miss of it).
         accelerations: per trajectory, the eye acceleration chosen at step t (T, 2) deg/sample²; with ``slips``
-            also the R² on the quadratic terms of the slip and of slip − acceleration (``slip_and_action_return_r2``).
-            Its excess over ``slip_return_r2`` is the share of the return that the action decides: the signal in
-            the TD error that the actor learns from, the rest of which is noise to it.
+            also the R² on the quadratic terms of the slip and of slip − acceleration (``slip_and_action_return_r2``),
+            whose excess over ``slip_return_r2`` is the share of the return that the action decides, and the same
+            split of the TD error δ_t = r(t+1) − J + ξV(s_{t+1}) − V(s_t) that the actor learns from
+            (``td_action_r2``: the share of var δ that the action explains; the rest is noise to the actor).
 
-    Returns the R² and correlation of V against G, the ceilings, the means of G and V and the sample count. Each
-    trajectory's last steps are dropped, where the truncated sum misses more than 1e-3 of a reward's weight."""
+    Returns the R² and correlation of V against G, the ceilings, the means of G and V and the sample count; the TD
+    error's mean and SD and the R² of δ on f (``td_state_r2``: about 0 for a critic consistent with its own
+    target). Each trajectory's last steps are dropped, where the truncated sum misses more than 1e-3 of a
+    reward's weight."""
     if not 0.0 <= discount < 1.0:
         raise ValueError(f"discount must be in [0, 1) for a truncated return, got {discount}")
     tail = 1 if discount == 0 else math.ceil(math.log(1e-3) / math.log(discount))
@@ -123,20 +135,24 @@ def return_fit(features: list[np.ndarray], values: list[np.ndarray], rewards: li
     v, f = (np.concatenate([a[:n] for a, n in zip(arrays, keep, strict=True)]) for arrays in (values, features))
     if len(g) < 10:
         raise ValueError(f"{len(g)} usable samples are too few for a fit; use longer or more trajectories")
+    td = np.concatenate([rew[1:n + 1] - average_reward + discount * val[1:n + 1] - val[:n]
+                         for rew, val, n in zip(rewards, values, keep, strict=True)])  # δ_t, t < n
     var, ones = g.var(), np.ones((len(g), 1))
     out = {"n_samples": len(g), "critic_return_r2": float(1 - np.mean((g - v) ** 2) / var),
            "critic_return_corr": float(np.corrcoef(v, g)[0, 1]) if v.std() > 0 else float("nan"),  # a constant V
-           "linear_return_r2": ridge_r2(np.c_[f, ones], g[:, None])[0],
-           "return_mean": float(g.mean()), "value_mean": float(v.mean()), "return_sd": float(np.sqrt(var))}
+           "linear_return_r2": ridge_r2(np.c_[f, ones], g[:, None], folds=5)[0],
+           "return_mean": float(g.mean()), "value_mean": float(v.mean()), "return_sd": float(np.sqrt(var)),
+           "td_mean": float(td.mean()), "td_sd": float(td.std()), "td_state_r2": ridge_r2(np.c_[f, ones], td[:, None], folds=5)[0]}
     if slips is not None:
         terms = _slip_terms(np.concatenate([a[:n] for a, n in zip(slips, keep, strict=True)]))
-        out["slip_return_r2"] = ridge_r2(np.c_[terms, ones], g[:, None], lam=1e-6)[0]
-        out["features_and_slip_return_r2"] = ridge_r2(np.c_[f, terms, ones], g[:, None])[0]
+        out["slip_return_r2"] = ridge_r2(np.c_[terms, ones], g[:, None], lam=1e-6, folds=5)[0]
+        out["features_and_slip_return_r2"] = ridge_r2(np.c_[f, terms, ones], g[:, None], folds=5)[0]
         if accelerations is not None:
-            slip = terms[:, :2]
             acc = np.concatenate([a[:n] for a, n in zip(accelerations, keep, strict=True)])
-            both = np.c_[terms, _slip_terms(slip - acc), ones]
-            out["slip_and_action_return_r2"] = ridge_r2(both, g[:, None], lam=1e-6)[0]
+            both = np.c_[terms, _slip_terms(terms[:, :2] - acc), ones]
+            out["slip_and_action_return_r2"] = ridge_r2(both, g[:, None], lam=1e-6, folds=5)[0]
+            out["td_action_r2"] = (ridge_r2(both, td[:, None], lam=1e-6, folds=5)[0]
+                                   - ridge_r2(np.c_[terms, ones], td[:, None], lam=1e-6, folds=5)[0])
     return out
 
 
@@ -252,5 +268,7 @@ def format_report(out: dict, last: int = 12) -> str:
                      f"{c['slip_return_r2']:.3f}, on both {c['features_and_slip_return_r2']:.3f}, on the slip's and the "
                      f"action's {c['slip_and_action_return_r2']:.3f}; mean return "
                      f"{c['return_mean']:.3f} (SD {c['return_sd']:.3f}), mean value {c['value_mean']:.3f}")
+        lines.append(f"TD error δ: mean {c['td_mean']:.3f}, SD {c['td_sd']:.3f}; share of var δ that the state explains "
+                     f"{c['td_state_r2']:.3f}, that the action decides {c['td_action_r2']:.3f} (the actor's signal)")
     lines.append(f"plot: {out['plot']}")
     return "\n".join(lines)
