@@ -85,6 +85,16 @@ class Kinematics:
         self._eye_chain = self._chain(joints, EYE_LINK)
         self._wrist_rad = dict(zip(WRIST_JOINTS, np.radians(model.cfg.wrist_deg)))
         self.palm_point = np.asarray(model.cfg.palm_point_m, np.float64)
+        # the last pose of each chain and the joint values it came from: a world step asks for the same hand and
+        # eye poses several times (moving the arm, rendering, the gaze on the palm), at 0.2-0.5 ms each
+        self._last: dict[str, tuple[bytes, np.ndarray]] = {}
+
+    def _cached(self, chain: str, key: bytes, compute) -> np.ndarray:
+        """``compute()``, or a copy of the last result of ``chain`` when its joint values ``key`` are the same."""
+        last = self._last.get(chain)
+        if last is None or last[0] != key:
+            last = self._last[chain] = (key, compute())
+        return last[1].copy()
 
     @staticmethod
     def _chain(joints: dict[str, Joint], link: str) -> list[Joint]:
@@ -114,14 +124,21 @@ class Kinematics:
         Returns:
             (B,4,4) float64 homogeneous transforms r_hand -> world (m).
         """
-        arm = np.radians(np.atleast_2d(np.asarray(arm_deg, np.float64)))
-        q = {name: arm[:, i] for i, name in enumerate(ARM_JOINTS)}
-        if wrist_deg is None:
-            q.update({k: np.full(len(arm), v) for k, v in self._wrist_rad.items()})
-        else:
-            wrist = np.broadcast_to(np.radians(np.asarray(wrist_deg, np.float64)), (len(arm), 3))
-            q.update({name: wrist[:, i] for i, name in enumerate(WRIST_JOINTS)})
-        return self._fk(self._hand_chain, q, len(arm))
+        arm_deg = np.atleast_2d(np.asarray(arm_deg, np.float64))
+        wrist = None if wrist_deg is None else np.asarray(wrist_deg, np.float64)
+        key = arm_deg.tobytes() + str(arm_deg.shape).encode() + (b"fixed" if wrist is None else wrist.tobytes() + str(wrist.shape).encode())
+
+        def compute() -> np.ndarray:
+            arm = np.radians(arm_deg)
+            q = {name: arm[:, i] for i, name in enumerate(ARM_JOINTS)}
+            if wrist is None:
+                q.update({k: np.full(len(arm), v) for k, v in self._wrist_rad.items()})
+            else:
+                w = np.broadcast_to(np.radians(wrist), (len(arm), 3))
+                q.update({name: w[:, i] for i, name in enumerate(WRIST_JOINTS)})
+            return self._fk(self._hand_chain, q, len(arm))
+
+        return self._cached("hand", key, compute)
 
     def palm_center(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None) -> np.ndarray:
         """World position (B,3) in m of the configured palm point (``RobotConfig.palm_point_m`` in r_hand)."""
@@ -140,7 +157,7 @@ class Kinematics:
         eye = np.radians(np.atleast_2d(np.asarray(eye_deg, np.float64)))
         # The URDF's joint values already follow our signs: +r_eye_pan_joint looks right, +eyes_tilt looks up.
         q = {EYE_JOINTS[0]: eye[:, 0], EYE_JOINTS[1]: eye[:, 1]}
-        return self._fk(self._eye_chain, q, len(eye))
+        return self._cached("eye", eye.tobytes() + str(eye.shape).encode(), lambda: self._fk(self._eye_chain, q, len(eye)))
 
     def gaze_angles_to_point(self, point_world: np.ndarray) -> np.ndarray:
         """Eye angles [pan, tilt] (B,2) in deg that put ``point_world`` (B,3, m) on the optical axis.

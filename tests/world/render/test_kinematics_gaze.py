@@ -20,3 +20,22 @@ def test_gaze_angles_put_points_on_the_optical_axis():
     assert np.allclose(ang, np.degrees(np.stack([pan, tilt], -1)))
     cam = np.einsum("bji,bj->bi", kin.eye_pose(ang)[:, :3, :3], points - kin.eye_pose(ang)[:, :3, 3])
     assert (cam[:, 2] > 0).all()  # in front of the eye, not behind it
+
+
+def test_a_repeated_pose_is_served_from_the_last_one_and_equals_a_fresh_computation(kin):
+    """A world step asks for the same hand and eye poses several times; the last one is reused, bit for bit."""
+    fresh = Kinematics(kin.model)
+    arms = [np.array([[-30.0, 30.0, 0.0, 45.0]]), np.array([[-31.0, 30.0, 0.0, 45.0]])]
+    wrists = [None, np.array([10.0, -5.0, 3.0]), np.array([[10.0, -5.0, 3.0]])]
+    for arm in [*arms, arms[0]]:
+        for wrist in wrists:
+            first = kin.hand_pose(arm, wrist)
+            first[:] = 0.0  # a caller that writes into its pose does not change the next caller's
+            again = kin.hand_pose(arm, wrist)
+            fresh._last.clear()
+            assert np.array_equal(again, fresh.hand_pose(arm, wrist))
+    eye_a, eye_b = np.array([[3.0, -2.0]]), np.array([[3.0, -2.5]])
+    for eye in (eye_a, eye_b, eye_a, np.r_[eye_a, eye_b]):
+        fresh._last.clear()
+        assert np.array_equal(kin.eye_pose(eye), fresh.eye_pose(eye))
+    assert not np.array_equal(kin.hand_pose(arms[0]), kin.hand_pose(arms[1]))
