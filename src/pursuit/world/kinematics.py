@@ -89,8 +89,10 @@ class Kinematics:
         # eye poses several times (moving the arm, rendering, the gaze on the palm), at 0.2-0.5 ms each
         self._last: dict[str, tuple[bytes, np.ndarray]] = {}
 
-    def _cached(self, chain: str, key: bytes, compute) -> np.ndarray:
-        """``compute()``, or a copy of the last result of ``chain`` when its joint values ``key`` are the same."""
+    def _cached(self, chain: str, joint_values: tuple, compute) -> np.ndarray:
+        """``compute()``, or a copy of the last result of ``chain`` when its ``joint_values`` (arrays or None) are
+        the same, shape and bits."""
+        key = b"|".join(b"-" if a is None else str(a.shape).encode() + a.tobytes() for a in joint_values)
         last = self._last.get(chain)
         if last is None or last[0] != key:
             last = self._last[chain] = (key, compute())
@@ -126,7 +128,6 @@ class Kinematics:
         """
         arm_deg = np.atleast_2d(np.asarray(arm_deg, np.float64))
         wrist = None if wrist_deg is None else np.asarray(wrist_deg, np.float64)
-        key = arm_deg.tobytes() + str(arm_deg.shape).encode() + (b"fixed" if wrist is None else wrist.tobytes() + str(wrist.shape).encode())
 
         def compute() -> np.ndarray:
             arm = np.radians(arm_deg)
@@ -138,7 +139,7 @@ class Kinematics:
                 q.update({name: w[:, i] for i, name in enumerate(WRIST_JOINTS)})
             return self._fk(self._hand_chain, q, len(arm))
 
-        return self._cached("hand", key, compute)
+        return self._cached("hand", (arm_deg, wrist), compute)
 
     def palm_center(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None) -> np.ndarray:
         """World position (B,3) in m of the configured palm point (``RobotConfig.palm_point_m`` in r_hand)."""
@@ -157,7 +158,7 @@ class Kinematics:
         eye = np.radians(np.atleast_2d(np.asarray(eye_deg, np.float64)))
         # The URDF's joint values already follow our signs: +r_eye_pan_joint looks right, +eyes_tilt looks up.
         q = {EYE_JOINTS[0]: eye[:, 0], EYE_JOINTS[1]: eye[:, 1]}
-        return self._cached("eye", eye.tobytes() + str(eye.shape).encode(), lambda: self._fk(self._eye_chain, q, len(eye)))
+        return self._cached("eye", (eye,), lambda: self._fk(self._eye_chain, q, len(eye)))
 
     def gaze_angles_to_point(self, point_world: np.ndarray) -> np.ndarray:
         """Eye angles [pan, tilt] (B,2) in deg that put ``point_world`` (B,3, m) on the optical axis.
