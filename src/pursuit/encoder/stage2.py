@@ -150,22 +150,51 @@ def phase(cfg: Stage2Config, st: Stage2State) -> Literal["warmup", "burnin", "le
     return "burnin" if (cfg.whiten and it < cfg.warmup_it + cfg.burnin_it) else "learn"
 
 
-def whitening_matrix(cov: Tensor, count: Tensor, eps: float, k: int = 0) -> tuple[Tensor, Tensor]:
+def whitening_matrix(cov: Tensor, count: Tensor, eps: float, k: int = 0,
+                     span: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) and counts (S,) (docs/tuning.md §9.4 (1));
     float32 (S,D,D). The overall scale of W is irrelevant: the whitened input is re-normalised to unit length.
 
     With ``k`` > 0 the top-k principal directions only: W_k = V_k (Λ_k + eps·max Λ)^{-1/2} (S,D,k), whose
     output z is the symmetric whitening's output in the coordinates of V_k: V_k·z = V_k V_kᵀ (W y).
+
+    ``span`` (S,D,Z) with orthonormal columns that contain every sample (Z < D; k ≤ Z): the eigenproblem is solved
+    in those Z dimensions, cov = Q (Qᵀ cov Q) Qᵀ with Q = ``span``, and the other D − Z eigenvalues are 0, so
+    W = Q P (Λ + f)^{-1/2} Pᵀ Qᵀ + f^{-1/2} (I − Q Qᵀ), f = eps·max Λ: the same W in (Z/D)³ of the eigensolver's
+    arithmetic (docs/speed.md, "The burn-in's eigenproblem in the input's span").
     Returns (W, V_k (S,D,k) float32, or an empty tensor for k = 0).
     """
     c = cov / count.clamp_min(1).to(cov.dtype).reshape(-1, 1, 1)
-    lam, vec = torch.linalg.eigh(c)  # ascending eigenvalues
+    if span is None:
+        lam, vec = torch.linalg.eigh(c)  # ascending eigenvalues
+    else:
+        q = span.to(c.dtype)
+        lam, rot = torch.linalg.eigh(q.transpose(-1, -2) @ c @ q)  # (S,Z), (S,Z,Z)
+        vec = q @ rot  # (S,D,Z): the eigenvectors of every non-zero eigenvalue
     lam = lam.clamp_min(0.0)
-    inv = (lam + eps * lam.amax(-1, keepdim=True) + 1e-30).rsqrt()
+    floor = eps * lam.amax(-1, keepdim=True) + 1e-30
+    inv = (lam + floor).rsqrt()
     if k:
         top = vec[..., -k:].flip(-1)  # (S,D,k), the largest first
         return (top * inv[..., -k:].flip(-1)[..., None, :]).to(torch.float32), top.to(torch.float32)
-    return ((vec * inv[..., None, :]) @ vec.transpose(-1, -2)).to(torch.float32), torch.zeros(0, device=cov.device)
+    if span is None:
+        w = (vec * inv[..., None, :]) @ vec.transpose(-1, -2)
+    else:  # the D − Z directions outside the span have eigenvalue 0, so their weight is floor^{-1/2}
+        null = floor.rsqrt()  # (S,1)
+        w = (vec * (inv - null)[..., None, :]) @ vec.transpose(-1, -2)
+        w = w + null[..., None] * torch.eye(w.shape[-1], dtype=w.dtype, device=w.device)
+    return w.to(torch.float32), torch.zeros(0, device=cov.device)
+
+
+def input_span(cfg: Stage2Config, in_map: Tensor) -> Tensor | None:
+    """Orthonormal columns (S,D,R) that contain every burn-in sample y = normalise(C·x2), x2 = r·A, when the fixed
+    input map A (S,R,D) has fewer rows than columns (the predictive pathway's 612 × 1024, no prediction's 200 × 1024):
+    the row space of A·C, by a QR decomposition. None where it would not shrink the eigenproblem (no input map, R ≥ D,
+    or pca_dim above R)."""
+    if in_map.numel() == 0 or in_map.shape[1] >= in_map.shape[2] or cfg.pca_dim > in_map.shape[1]:
+        return None
+    ac = (in_map - in_map.mean(-1, keepdim=True)) if cfg.center else in_map  # row-form A·C
+    return torch.linalg.qr(ac.transpose(-1, -2).double()).Q
 
 
 def _apply(r: Tensor, mat: Tensor) -> Tensor:
@@ -224,7 +253,7 @@ def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, keep: Tensor) -> Stag
         cov, count = cov + yk.transpose(1, 2) @ yk, count + keep.sum(0) * y.shape[2]
     new = replace(st, cov=cov, cov_count=count)
     if int(st.it) + 1 == cfg.warmup_it + cfg.burnin_it and bool((count > 0).all()):
-        w, top = whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim)
+        w, top = whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim, input_span(cfg, st.in_map))
         if cfg.center:
             w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
         new = replace(new, whitener=w if st.in_map.numel() == 0 else st.in_map @ w)  # (S,R,D) or (S,R,k)
@@ -354,5 +383,5 @@ def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened
 __all__ = [
     "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "phase", "prepare_input",
     "reset_streams", "reset_window", "restrict_bases", "stage2_encode", "stage2_flops", "stage2_input", "stage2_report",
-    "stage2_step", "whitening_matrix",
+    "input_span", "stage2_step", "whitening_matrix",
 ]

@@ -1,5 +1,8 @@
 """Stage 2 (docs/tuning.md §9.4 recipe) on drifting gratings: stays non-collapsed; phases and resets behave."""
 
+from dataclasses import replace
+
+import pytest
 import torch
 
 from pursuit.encoder import gassom as gs
@@ -53,6 +56,33 @@ def test_phases_and_resets():
     st = s2.reset_streams(s2.replace(st, fresh=torch.zeros(2, 2, dtype=torch.bool)), torch.tensor([False, True]))
     assert st.fresh.tolist() == [[False, False], [True, True]]  # a (B,) env mask breaks every scale of the env
     assert out.posterior.shape == (2, 2, 5, 4) and torch.allclose(out.posterior.sum(-1), torch.ones(2, 2, 5))
+
+
+@pytest.mark.parametrize("center", [True, False])
+def test_the_eigenproblem_in_the_input_span_gives_the_full_whitening(center):
+    """With x2 = r·A and fewer raw than stage-2 dimensions (R < D), solving the burn-in's eigenproblem in the row
+    space of A·C gives the W (and the top-k directions) of the D-dimensional eigensolver, to float32 round-off."""
+    g = torch.Generator().manual_seed(8)
+    s, r_dim, d, n = 2, 9, 24, 400
+    a_map = torch.randn(s, r_dim, d, generator=g) * torch.linspace(3.0, 0.1, r_dim)[:, None]
+    cfg = s2.Stage2Config(n_nodes=4, center=center, pca_dim=0)
+    x2 = torch.randn(s, n, r_dim, generator=g) @ a_map
+    y = gs.normalise(x2) if center else x2 / x2.norm(dim=-1, keepdim=True)
+    cov, count = (y.double().transpose(1, 2) @ y.double()), torch.full((s,), n)
+    span = s2.input_span(cfg, a_map)
+    assert span.shape == (s, d, r_dim)
+    full, _ = s2.whitening_matrix(cov, count, cfg.whiten_eps)
+    reduced, _ = s2.whitening_matrix(cov, count, cfg.whiten_eps, span=span)
+    assert torch.allclose(reduced, full, rtol=1e-4, atol=1e-4 * float(full.abs().max()))
+    k = 4
+    w_full, top_full = s2.whitening_matrix(cov, count, cfg.whiten_eps, k)
+    w_red, top_red = s2.whitening_matrix(cov, count, cfg.whiten_eps, k, span=s2.input_span(replace(cfg, pca_dim=k), a_map))
+    # the same directions with the same weights; each eigenvector's sign is arbitrary
+    assert torch.allclose(top_red @ top_red.transpose(-1, -2), top_full @ top_full.transpose(-1, -2), atol=1e-4)
+    assert torch.allclose(w_red.abs(), w_full.abs(), rtol=1e-4, atol=1e-6)
+    # no shrinking where there is nothing to gain: no input map, or R >= D, or more directions than R
+    assert s2.input_span(cfg, torch.zeros(0)) is None and s2.input_span(cfg, a_map.transpose(1, 2)) is None
+    assert s2.input_span(replace(cfg, pca_dim=r_dim + 1), a_map) is None
 
 
 def test_folded_whitening_is_exact():
