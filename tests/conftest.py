@@ -12,6 +12,26 @@ from pursuit.world.scene import World, WorldConfig
 from pursuit.world.schedule import ScheduleConfig
 from pursuit.world.textures import TextureConfig
 
+# The files that hold most of the suite's time, longest first (measured with --durations=0, docs/speed.md, "The
+# suite's order"). With the README's `--dist loadfile --no-loadscope-reorder` the two workers take whole files in
+# collection order, so these start first and the many short files fill in behind them: no long file starts last
+# while the other worker idles. A file not named keeps its place after them.
+LONGEST_FIRST = (
+    "learn/test_train_evaluate.py", "experiments/test_study.py", "learn/test_run_safety.py",
+    "learn/test_evaluation.py", "experiments/test_study_stop.py", "core/test_bench.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    tests = Path(__file__).parent
+
+    def place(item) -> int:
+        path = item.path
+        return rank.get(path.relative_to(tests).as_posix(), len(rank)) if path.is_relative_to(tests) else len(rank)
+
+    items.sort(key=place)  # stable: each file's tests keep their order, and the files not named theirs
+
 
 @pytest.fixture
 def one_thread():
