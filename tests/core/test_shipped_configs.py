@@ -27,3 +27,13 @@ def test_the_dark_student_config_is_the_measured_runs_settings():
     shipped = resolve_config(str(next(p for p in CONFIGS if p.name == "dark_student.toml")), [])
     assert shipped == measured
     assert shipped != resolve_config(None, [])  # not the defaults
+
+
+def test_the_held_entropy_config_is_the_measured_runs_settings():
+    # docs/controller.md, "The constant entropy bonus again": runs/ent02 and runs/ent02b were trained with
+    # configs/dark_student.toml and these --set
+    student = next(p for p in CONFIGS if p.name == "dark_student.toml")
+    measured = resolve_config(str(student), [
+        "learner.encoder.stage2.pca_dim=256", "learner.controller.entropy_half_life=0",
+        "learner.controller.entropy_bonus=0.02"])
+    assert resolve_config(str(next(p for p in CONFIGS if p.name == "held_entropy.toml")), []) == measured
