@@ -12,7 +12,7 @@ from pursuit.world.scene import World, WorldConfig
 from pursuit.world.schedule import ScheduleConfig
 from pursuit.world.textures import TextureConfig
 
-# The files that hold most of the suite's time, longest first (measured with --durations=0, docs/speed.md, "The
+# The files that hold most of the suite's time, longest first (measured with --durations=0; docs/speed.md, "The
 # suite's order"). With the README's `--dist loadfile --no-loadscope-reorder` the two workers take whole files in
 # collection order, so these start first and the many short files fill in behind them: no long file starts last
 # while the other worker idles. A file not named keeps its place after them.
