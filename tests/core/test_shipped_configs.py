@@ -9,6 +9,10 @@ from pursuit.learn.run_config import resolve_config
 CONFIGS = sorted((Path(__file__).parents[2] / "configs").glob("*.toml"))
 
 
+def _shipped(name: str) -> str:
+    return str(next(p for p in CONFIGS if p.name == name))
+
+
 def test_there_are_shipped_configs():
     assert CONFIGS, "configs/ holds no .toml file"
 
@@ -24,7 +28,7 @@ def test_the_dark_student_config_is_the_measured_runs_settings():
         "seed=0", "train.iterations=100000", "train.eval_every_it=20000", 'world.render.hand_texture="dead_leaves"',
         "learner.controller.visual_dropout=0.5", "learner.controller.actor_average_half_life=5000",
         "learner.controller.dark_policy_step=0.003"])
-    shipped = resolve_config(str(next(p for p in CONFIGS if p.name == "dark_student.toml")), [])
+    shipped = resolve_config(_shipped("dark_student.toml"), [])
     assert shipped == measured
     assert shipped != resolve_config(None, [])  # not the defaults
 
@@ -32,8 +36,7 @@ def test_the_dark_student_config_is_the_measured_runs_settings():
 def test_the_held_entropy_config_is_the_measured_runs_settings():
     # docs/controller.md, "The constant entropy bonus again": runs/ent02 and runs/ent02b were trained with
     # configs/dark_student.toml and these --set
-    student = next(p for p in CONFIGS if p.name == "dark_student.toml")
-    measured = resolve_config(str(student), [
+    measured = resolve_config(_shipped("dark_student.toml"), [
         "learner.encoder.stage2.pca_dim=256", "learner.controller.entropy_half_life=0",
         "learner.controller.entropy_bonus=0.02"])
-    assert resolve_config(str(next(p for p in CONFIGS if p.name == "held_entropy.toml")), []) == measured
+    assert resolve_config(_shipped("held_entropy.toml"), []) == measured
