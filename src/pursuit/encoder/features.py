@@ -124,11 +124,13 @@ def _update_whitening(cfg: NormConfig, old: NormState, new: NormState, rate: Ten
     correlation matrix R = U Λ Uᵀ (float64 eigen-decomposition per trial)."""
     b, d = diff.shape
     cov = old.cov if old.cov is not None else torch.zeros(b, d, d, dtype=diff.dtype, device=diff.device)
-    outer = diff[:, :, None] * diff[:, None, :]  # elementwise, so a trial's arithmetic does not depend on the batch
-    # (1 - r)·cov + (r(1 - r))·outer with two (B, D, D) temporaries instead of five, the same rounding: at D = 512
-    # this update was most of the normaliser's time (docs/speed.md, "The feature normaliser's covariance")
-    scaled = (1 - rate[..., None]) * cov
-    cov = scaled.add_(outer.mul_((rate * (1 - rate))[..., None]))
+    # (1 - r)·cov + r(1 - r)·diff diffᵀ as one fused pass per trial (addr), so that a trial's arithmetic does not
+    # depend on the batch: at D = 512 this update was most of the normaliser's time (docs/speed.md, "The feature
+    # normaliser's covariance")
+    updated = torch.empty_like(cov)
+    for i, r in enumerate(rate[:, 0].tolist()):  # over trials (B), not features
+        torch.addr(cov[i], diff[i], diff[i], beta=1.0 - r, alpha=r * (1.0 - r), out=updated[i])
+    cov = updated
     if bool((old.count == 0).any()):
         cov = torch.where((old.count == 0)[:, None, None], torch.zeros_like(cov), cov)
     whitener = old.whitener

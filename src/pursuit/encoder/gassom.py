@@ -37,6 +37,7 @@ from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
 from pursuit.encoder.geometry import lattice_dist2, lattice_distance_table, orthonormalise
+from pursuit.encoder.reductions import argmax_last
 
 _EPS = 1e-8
 _LOG_TINY = -60.0  # log of the smallest neighbourhood weight kept (see neighbourhood)
@@ -228,10 +229,11 @@ def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tens
     table = torch.exp(arg.clamp_min(_LOG_TINY)).masked_fill_(arg < _LOG_TINY, 0.0)
     if cfg.winner == "soft":
         return posterior @ table[:, idx]  # G (S,N,N), symmetric
-    win = posterior.argmax(-1)  # (B,S,P)
+    win = argmax_last(posterior)  # (B,S,P)
     rows = idx.index_select(0, win.flatten()).view(*win.shape, -1)  # (B,S,P,N) indexes into each scale's table
     offset = torch.arange(s, device=rows.device).mul_(table.shape[1]).view(1, s, 1, 1)
-    return table.take(rows + offset)  # G[c] row per sample
+    # G[c] row per sample; index_select on the flat table is take's result at half its time (docs/speed.md)
+    return table.view(-1).index_select(0, (rows + offset).view(-1)).view(rows.shape)
 
 
 def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Tensor, lr: Tensor) -> Tensor:

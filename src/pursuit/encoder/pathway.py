@@ -182,7 +182,8 @@ def _stage2_input(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tenso
     if cfg.architecture != "predictive":
         return torch.cat([x, x_prev], dim=-1), lambda st: st, {}
     fwd = pred.forward(st.predictor, p_prev, u)
-    q = torch.where(keep[:, :, None, None, None], fwd.p_hat, p)  # p_hat = p right after a reset (docs/model.md §4)
+    # p_hat = p right after a reset (docs/model.md §4); without one, no copy
+    q = fwd.p_hat if bool(keep.all()) else torch.where(keep[:, :, None, None, None], fwd.p_hat, p)
     diag = {"pred_gain": pred.prediction_gain(fwd.p_hat, p_prev, p, keep)}  # streams with a real p(t-1) only
 
     def learn(new: EncoderState) -> EncoderState:
@@ -258,8 +259,11 @@ def encode(
     p = gs.project(state.stage1, x)  # (1,B·S,P,N,2), Eq. 2
     keep = ~state.fresh  # (B,)
     keep_streams = keep.repeat_interleave(N_SCALES)[None]  # (1,B·S)
-    p_prev = torch.where(keep_streams[:, :, None, None, None], state.p_prev, p)
-    x_prev = torch.where(keep_streams[:, :, None, None], state.x_prev, x)
+    if bool(keep.all()):  # the usual step: no stream restarts, so no (1,B·S,P,N,2) copy by torch.where
+        p_prev, x_prev = state.p_prev, state.x_prev
+    else:
+        p_prev = torch.where(keep_streams[:, :, None, None, None], state.p_prev, p)
+        x_prev = torch.where(keep_streams[:, :, None, None], state.x_prev, x)
     r = feat.reward(_unfold(p, n_trials), _unfold(p_prev, n_trials))  # (B,) Eq. 11-12; exactly 0 on fresh streams
     u_streams = _fold(u[:, None, :].expand(-1, N_SCALES, -1))  # (1,B·S,12)
     phi_v, r_sc, learn_parts, diag = _visual(cfg, state, x, x_prev, p, p_prev, u_streams, keep_streams)

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
+from pursuit.encoder.reductions import argmax_last
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,13 +74,16 @@ def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
     gram_rows = (dictionary.transpose(1, 2) @ dictionary).view(s * k, k)  # the (S,K,K) Gram matrices' rows
     row_offset = (torch.arange(s, device=x.device) * k).view(s, 1, 1)
     picks, coefs = [], []
+    magnitude = torch.empty_like(c)  # |c| and the picked Gram rows: one buffer each for all steps
+    rows = torch.empty(s * r, k, dtype=c.dtype, device=c.device)
     for _ in range(n_active):  # loops over pursuit steps only; all scales and patches at once
-        j = c.abs().argmax(-1, keepdim=True)  # (S,R,1)
+        j = argmax_last(torch.abs(c, out=magnitude), keepdim=True)  # (S,R,1)
         cj = c.gather(-1, j)
         picks.append(j)
         coefs.append(cj)
         # G[j, :] (G symmetric) by whole rows: index_select is ~9x faster than an element-wise gather here
-        c.sub_(cj * gram_rows.index_select(0, (j + row_offset).flatten()).view(s, r, k))
+        torch.index_select(gram_rows, 0, (j + row_offset).flatten(), out=rows)
+        c.sub_(cj * rows.view(s, r, k))  # not addcmul_: its fused multiply-add rounds differently
     # a_j += c_j in pursuit order, in one pass (scatter_add accumulates along the index in order)
     return torch.zeros_like(c).scatter_add_(-1, torch.cat(picks, -1), torch.cat(coefs, -1))
 

@@ -27,6 +27,7 @@ from pursuit.config import ConfigError, Validated, param
 from pursuit.encoder import gassom
 from pursuit.encoder.diagnostics import mean_overlap
 from pursuit.encoder.geometry import orthonormalise
+from pursuit.encoder.reductions import argmax_last
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -234,9 +235,9 @@ def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> Tensor:
 def _diagnostics(st: Stage2State, post: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Posterior entropy (S,), winner-switch rate (S,) and wins per node (S,M) of one step."""
     entropy = -(post * post.clamp_min(1e-30).log()).sum(-1).mean(dim=(0, 2))
-    win = post.argmax(-1)  # (B,S,P)
+    win = argmax_last(post)  # (B,S,P)
     keep = (~st.fresh).to(post.dtype)[:, :, None]  # (B,S,1)
-    switched = (win != st.belief.argmax(-1)).to(post.dtype) * keep
+    switched = (win != argmax_last(st.belief)).to(post.dtype) * keep
     switch = switched.sum(dim=(0, 2)) / (keep.sum(dim=(0, 2)) * post.shape[2]).clamp_min(1.0)
     s, m = post.shape[1], post.shape[-1]
     idx = win.transpose(0, 1).reshape(s, -1)  # (S,BP) winners; counted without a (B,S,P,M) one-hot

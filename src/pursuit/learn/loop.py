@@ -315,36 +315,41 @@ def check_finite(cfg: TrainConfig, st: LearnerState, decision: Decision) -> str 
 
 def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: float,
                  trial: int = 0) -> dict[str, float]:
-    """Per-iteration scalars of one trial of the batch for the metrics window (``steps``: one per trial)."""
+    """Per-iteration scalars of one trial of the batch for the metrics window (``steps``: one per trial).
+
+    The tensors go to NumPy once and the scalars are taken there: a torch op and a ``float()`` per scalar cost more
+    than the arithmetic (docs/speed.md, "The per-step diagnostics")."""
     s = steps[trial]
     err = s.target_velocity_deg - s.eye_velocity_deg
-    probs = decision.probs[trial]
+    probs = decision.probs[trial].double().cpu().numpy()  # (2, 11)
+    ent = -(probs * np.log(np.maximum(probs, 1e-12))).sum(-1)  # as control.policy.entropy, in float64
+    td = float(decision.td_error[trial])
     row = {
         "reward": float(decision.reward[trial]),
         "slip_sq": float(err @ err) / 2,
         "at_velocity_limit": float(np.any(np.abs(s.eye_velocity_deg) >= velocity_limit - 1e-6)),
-        "entropy_pan": float(entropy(probs)[0]),
-        "entropy_tilt": float(entropy(probs)[1]),
-        "pmax": float(probs.max(-1).values.mean()),
+        "entropy_pan": float(ent[0]),
+        "entropy_tilt": float(ent[1]),
+        "pmax": float(probs.max(-1).mean()),
         "p_no_op": float(probs[:, NO_OP].mean()),
         "action_pan": float(decision.actions[trial, 0]),
         "action_tilt": float(decision.actions[trial, 1]),
-        "td_error_sq": float(decision.td_error[trial] ** 2),
+        "td_error_sq": td * td,
         "target_speed_sq": float(s.target_velocity_deg @ s.target_velocity_deg) / 2,
     }
     # closed-loop gain: the expected acceleration against the ideal one (the slip of what the gaze falls on, just
     # seen), as window moments
-    expected = (probs.double().cpu().numpy() * ACCELERATIONS).sum(-1)
+    expected = (probs * ACCELERATIONS).sum(-1)
     seen = s.foveated_slip_deg()
     row["gaze_on_hand"] = float(np.linalg.norm(s.gaze_on_palm_m) <= ON_HAND_RADIUS_M)
     for axis, name in enumerate(("pan", "tilt")):
-        ideal = float(seen[axis])
-        row.update({f"_m_ideal_{name}": ideal, f"_m_expected_{name}": float(expected[axis]),
-                    f"_m_ideal_sq_{name}": ideal * ideal, f"_m_expected_sq_{name}": float(expected[axis] ** 2),
-                    f"_m_cross_{name}": ideal * float(expected[axis])})
+        ideal, exp_a = float(seen[axis]), float(expected[axis])
+        row.update({f"_m_ideal_{name}": ideal, f"_m_expected_{name}": exp_a, f"_m_ideal_sq_{name}": ideal * ideal,
+                    f"_m_expected_sq_{name}": exp_a * exp_a, f"_m_cross_{name}": ideal * exp_a})
     for k, v in decision.diagnostics.items():  # (B, ...) per trial
         if k != "td_error" and v.numel() > 0:
-            row[k] = float(v[trial].float().mean())
+            values = v[trial].reshape(-1).tolist()  # a few numbers: a Python mean is faster than any array's
+            row[k] = float(sum(values)) / len(values)
     return row
 
 

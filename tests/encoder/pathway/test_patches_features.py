@@ -92,9 +92,9 @@ def test_whitening_decorrelates_and_trials_stay_independent():
     assert (cov - torch.diag(torch.diagonal(cov))).abs().max() < 0.1
 
 
-def test_the_running_covariance_is_its_first_form_bit_for_bit():
-    """The covariance update with fewer temporaries (docs/speed.md) rounds as the form it replaced, from the first
-    sample on (two trials, one of them restarted at count 0 midway)."""
+def test_the_running_covariance_is_its_first_form_to_float32_round_off():
+    """The covariance update as one fused pass per trial (docs/speed.md) equals the form it replaced to float32
+    round-off, from the first sample on (two trials, one of them restarted at count 0 midway)."""
     cfg = feat.NormConfig(whiten_every=7, warmup=3, rate_floor=1e-2)
     g = _gen(7)
     st, cov = feat.init_norm(9, n_trials=2), torch.zeros(2, 9, 9)
@@ -107,7 +107,7 @@ def test_the_running_covariance_is_its_first_form_bit_for_bit():
         cov = (1 - rate[..., None]) * cov + (rate * (1 - rate))[..., None] * (diff[:, :, None] * diff[:, None, :])
         cov = torch.where((st.count == 0)[:, None, None], torch.zeros_like(cov), cov)
         st = feat.update_norm(cfg, st, x)
-        assert torch.equal(st.cov, cov), step
+        torch.testing.assert_close(st.cov, cov, rtol=1e-6, atol=1e-6 * float(cov.abs().max()), msg=str(step))
 
 
 def test_whitening_off_is_the_z_score():

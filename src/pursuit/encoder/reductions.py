@@ -1,0 +1,24 @@
+"""Reductions the encoder's hot paths take many times per step (encoder layer).
+
+torch's last-axis ``argmax`` kernel on a CPU runs at a few ns per element: on the (2, 100, 256) correlations of the
+matching pursuit it takes about 120 µs against NumPy's 20 µs and ``amax``'s 13 µs (one thread, docs/speed.md,
+"The argmax through NumPy"). The pursuit takes ten per step, the GASSOM neighbourhood and the stage-2 diagnostics
+three more.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+
+def argmax_last(x: Tensor, keepdim: bool = False) -> Tensor:
+    """``x.argmax(-1, keepdim)``, equal to it (the first maximum's index, a NaN counting as the maximum), int64.
+
+    On a CPU tensor without autograd it runs through NumPy's ``argmax`` (6x faster at the encoder's shapes); on
+    any other device it is torch's own."""
+    if x.device.type != "cpu" or x.requires_grad or x.dim() == 0 or x.dtype not in (torch.float32, torch.float64):
+        return x.argmax(-1, keepdim=keepdim)
+    idx = torch.from_numpy(np.asarray(x.numpy().argmax(-1)))  # asarray: a 1-d input gives a NumPy scalar
+    return idx.unsqueeze(-1) if keepdim else idx
