@@ -190,16 +190,21 @@ def nac_update(
     theta_average = state.theta_average
     if cfg.actor_average_half_life > 0:
         theta_average = torch.lerp(theta_average, theta, 1.0 - 2.0 ** (-1.0 / cfg.actor_average_half_life))
+    every = bool(keep.all())  # the usual step: no trial skips it, so no torch.where copy of the (B, 2, n_params)
+
+    def kept(updated: Tensor, old: Tensor) -> Tensor:
+        return updated if every else torch.where(keep.view(-1, *([1] * (old.dim() - 1))), updated, old)
+
     new = replace(state,  # dark_theta, the policy for the dark, is kept: control/dark.py updates it
-        theta=torch.where(keep[:, None, None], theta, state.theta),
-        advantage=torch.where(keep[:, None, None], advantage, state.advantage),
-        critic=torch.where(keep[:, None], critic, state.critic),
-        average_reward=torch.where(keep, avg, state.average_reward),
-        feature_sq_ema=torch.where(keep, f_ema, state.feature_sq_ema),
-        psi_sq_ema=torch.where(keep, psi_ema, state.psi_sq_ema),
+        theta=kept(theta, state.theta),
+        advantage=kept(advantage, state.advantage),
+        critic=kept(critic, state.critic),
+        average_reward=kept(avg, state.average_reward),
+        feature_sq_ema=kept(f_ema, state.feature_sq_ema),
+        psi_sq_ema=kept(psi_ema, state.psi_sq_ema),
         n_updates=n + keep.to(n.dtype),
-        td_sq_ema=torch.where(keep, td_sq, state.td_sq_ema),
-        theta_average=torch.where(keep[:, None, None], theta_average, state.theta_average),
+        td_sq_ema=kept(td_sq, state.td_sq_ema),
+        theta_average=kept(theta_average, state.theta_average),
     )
     residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),

@@ -207,7 +207,7 @@ def _bench_parts(cfg: EncoderConfig, gen: torch.Generator, dev: torch.device) ->
     r = torch.cat([x, p_prev.flatten(-2)], -1)
     y = s2.prepare_input(st.stage2, r, whitened=cfg.stage2.whiten)
     proj = gs.project(st.stage2.gassom, y)
-    post = gs.filter(gcfg, st.stage2.gassom, gs.energy(proj), st.stage2.belief)
+    post, prior = gs.filter_with_prior(gcfg, st.stage2.gassom, gs.energy(proj), st.stage2.belief)
     sst, z = sc.init_sparse(cfg.sparse, N_SCALES, 2 * PATCH_DIM, gen, dev), sc.patch_pairs(x, x)
     full = _learning_state(cfg, gen, dev)
 
@@ -225,7 +225,7 @@ def _bench_parts(cfg: EncoderConfig, gen: torch.Generator, dev: torch.device) ->
         "reward_ms": lambda: feat.reward(p, p_prev),
         "predictor_ms": pred_step,
         "stage2_encode_ms": s2_encode,
-        "stage2_update_ms": lambda: gs.update(gcfg, st.stage2.gassom, y, proj, post, st.stage2.belief),
+        "stage2_update_ms": lambda: gs.update(gcfg, st.stage2.gassom, y, proj, post, st.stage2.belief, prior=prior),
         "sparse_ms": lambda: sc.sparse_step(cfg.sparse, sst, z, keep),
         "encoder_ms": lambda: encode_step(cfg, full, w, u),
     }

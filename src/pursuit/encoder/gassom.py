@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor
@@ -178,14 +178,21 @@ def beta(cfg: GassomConfig) -> float:
     return 0.5 / cfg.sigma_n**2 - 0.5 / cfg.sigma_w**2
 
 
-def _log_prior(cfg: GassomConfig, state: GassomState, belief: Tensor | None) -> Tensor | None:
-    """log(γ̂(t−1)·A) per stream, (B,S,P,N), or None when the prior is flat (reset or ``prior='uniform'``)."""
+class Prior(NamedTuple):
+    """The HMM's prediction step of :func:`filter_with_prior`, kept for the transition update of the same step."""
+
+    trans: Tensor  # (S,N,N) A = exp(log_trans)
+    predicted: Tensor  # (S,BP,N) γ̂(t−1)·A, clamped at 1e-30 (read-only: the filter's logits come from its log)
+
+
+def _prior(cfg: GassomConfig, state: GassomState, belief: Tensor | None) -> Prior | None:
+    """γ̂(t−1)·A per stream, or None when the prior is flat (reset or ``prior='uniform'``)."""
     if belief is None or cfg.prior == "uniform":
         return None
     b, s, p, n = belief.shape
+    trans = state.log_trans.exp()
     g = belief.transpose(0, 1).reshape(s, b * p, n)
-    pri = torch.bmm(g, state.log_trans.exp())  # (S,BP,N): prediction through Aᵀ
-    return pri.clamp_min_(1e-30).log_().view(s, b, p, n).transpose(0, 1)  # in place on the fresh product
+    return Prior(trans, torch.bmm(g, trans).clamp_min_(1e-30))  # (S,BP,N): prediction through Aᵀ
 
 
 def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor | None) -> Tensor:  # noqa: A001
@@ -202,11 +209,19 @@ def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor
     Returns:
         (B,S,P,N) posteriors, rows summing to 1.
     """
+    return filter_with_prior(cfg, state, energy, belief)[0]
+
+
+def filter_with_prior(cfg: GassomConfig, state: GassomState, energy: Tensor,
+                      belief: Tensor | None) -> tuple[Tensor, Prior | None]:
+    """:func:`filter`, and its prediction step γ̂(t−1)·A, which :func:`update` takes as ``prior`` so that the
+    transition update does not compute the same product again (docs/speed.md, "The HMM's prediction once")."""
     logit = beta(cfg) * energy
-    log_pri = _log_prior(cfg, state, belief)
-    if log_pri is not None:
-        logit = logit.add_(log_pri)  # logit is a fresh tensor
-    return torch.softmax(logit, dim=-1)
+    prior = _prior(cfg, state, belief)
+    if prior is not None:
+        b, s, p, n = belief.shape
+        logit = logit.add_(prior.predicted.log().view(s, b, p, n).transpose(0, 1))  # logit is a fresh tensor
+    return torch.softmax(logit, dim=-1), prior
 
 
 def schedules(cfg: GassomConfig, step: Tensor) -> tuple[Tensor, Tensor]:
@@ -264,18 +279,22 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
 
 
 def _transition_step(
-    cfg: GassomConfig, state: GassomState, prev: Tensor, post: Tensor
+    cfg: GassomConfig, state: GassomState, prev: Tensor, post: Tensor, prior: Prior | None = None
 ) -> tuple[Tensor, Tensor]:
     """Online EM of the transition matrix (docs/model.md §3.6):
     Ξ = A ⊙ (Γ̂(t−1)ᵀ (Γ̂(t) ⊘ Γ̂(t−1)A)) / K, then stats ← (1−λ_tp) stats + λ_tp Ξ and A = rownorm(stats + ε_a). ``post ⊘ prior`` equals E ⊘ c.
 
+    ``prior``: the filter's γ̂(t−1)·A from ``prev`` and this state (:func:`filter_with_prior`), else computed here.
+
     Returns (log_trans, trans_stats), each (S,N,N)."""
     b, s, p, n = post.shape
-    a = state.log_trans.exp()
     g0 = prev.transpose(0, 1).reshape(s, b * p, n)
     g1 = post.transpose(0, 1).reshape(s, b * p, n)
-    pri = torch.bmm(g0, a).clamp_min_(1e-30)
-    ratio = torch.div(g1, pri, out=pri)  # (S,BP,N); in place on our own temporaries, same arithmetic as before
+    if prior is None:
+        trans = state.log_trans.exp()
+        prior = Prior(trans, torch.bmm(g0, trans).clamp_min_(1e-30))
+    a = prior.trans
+    ratio = g1 / prior.predicted  # (S,BP,N), out of place: the prior may be the filter's
     xi = torch.bmm(g0.transpose(1, 2), ratio).mul_(a).div_(b * p)  # (S,N,N), sums to 1 per scale
     stats = xi.mul_(cfg.trans_lr).add_((1.0 - cfg.trans_lr) * state.trans_stats)
     a_new = stats + 1e-8 / n
@@ -291,6 +310,7 @@ def update(
     posterior: Tensor,
     prev_belief: Tensor | None = None,
     scale_mask: Tensor | None = None,
+    prior: Prior | None = None,
 ) -> GassomState:
     """One online learning step [NECO eq. 2.33 (hard) / 2.34 (soft), docs/model.md §3.4, §3.6, §3.9].
 
@@ -309,6 +329,8 @@ def update(
             The update is computed for every scale and the others' results are dropped, so that a scale's
             result never depends on the other scales (trials held along S,
             :func:`pursuit.encoder.pathway.stack_trials`).
+        prior: the prediction step that ``filter_with_prior`` made from ``prev_belief`` and this state (None:
+            the transition update computes it).
 
     Returns:
         A new GassomState.
@@ -318,7 +340,7 @@ def update(
     bases = orthonormalise(_basis_step(cfg, state.bases, x, proj, h, lr))
     log_trans, stats = state.log_trans, state.trans_stats
     if cfg.prior == "learned" and prev_belief is not None and cfg.trans_lr > 0:
-        log_trans, stats = _transition_step(cfg, state, prev_belief, posterior)
+        log_trans, stats = _transition_step(cfg, state, prev_belief, posterior, prior)
     if scale_mask is None:
         return replace(state, bases=bases, log_trans=log_trans, trans_stats=stats, step=state.step + 1)
     m = scale_mask.view(-1, 1, 1)
@@ -368,7 +390,8 @@ def load_state(d: dict[str, Tensor], device: str | torch.device | None = None) -
 
 
 __all__ = [
-    "GassomConfig", "GassomState", "beta", "energy", "filter", "fixed_transition", "init_state",
+    "GassomConfig", "GassomState", "Prior", "beta", "energy", "filter", "filter_with_prior", "fixed_transition",
+    "init_state",
     "load_state", "neighbourhood", "normalise", "project", "schedules",
     "state_dict", "transition", "update",
 ]

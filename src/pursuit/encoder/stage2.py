@@ -223,13 +223,14 @@ def prepare_input(st: Stage2State, r: Tensor, whitened: bool, center: bool = Tru
     return yw.div_(yw.norm(dim=-1, keepdim=True).clamp_min(1e-8))
 
 
-def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> Tensor:
-    """Posteriors (B,S,P,M); streams marked fresh use the flat initial distribution (docs/model.md §3.3 reset)."""
-    post = gassom.filter(gcfg, st.gassom, q, st.belief)
+def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> tuple[Tensor, gassom.Prior | None]:
+    """Posteriors (B,S,P,M), and the prediction step from ``st.belief`` for the transition update; streams marked
+    fresh use the flat initial distribution (docs/model.md §3.3 reset)."""
+    post, prior = gassom.filter_with_prior(gcfg, st.gassom, q, st.belief)
     if bool(st.fresh.any()):
         flat = gassom.filter(gcfg, st.gassom, q, None)
         post = torch.where(st.fresh[:, :, None, None], flat, post)
-    return post
+    return post, prior
 
 
 def _diagnostics(st: Stage2State, post: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -304,7 +305,7 @@ def stage2_encode(
     y = prepare_input(st, r, whitened=cfg.whiten and ph == "learn", center=cfg.center)
     proj = gassom.project(st.gassom, y)
     q = gassom.energy(proj)
-    post = _filter(gcfg, st, q)
+    post, prior = _filter(gcfg, st, q)
     entropy, switch, wins = _diagnostics(st, post)
 
     def learn() -> Stage2State:
@@ -313,7 +314,7 @@ def stage2_encode(
         if ph == "burnin":
             new = _burnin(cfg, st, y, keep)
         elif ph == "learn" and cfg.learn and bool(keep.any()):
-            new = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep))
+            new = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep, prior))
         it = st.it + 1
         fresh = torch.zeros_like(st.fresh)
         if cfg.belief_reset_it > 0 and int(it) % cfg.belief_reset_it == 0:
@@ -329,16 +330,16 @@ def _per_scale(mask: Tensor, n_scales: int) -> Tensor:
 
 
 def _learn(gcfg: gassom.GassomConfig, st: Stage2State, y: Tensor, proj: Tensor, post: Tensor,
-           keep: Tensor) -> gassom.GassomState:
+           keep: Tensor, prior: gassom.Prior | None = None) -> gassom.GassomState:
     """The GASSOM step from the streams in ``keep`` (B,S) bool.
 
     All kept: one update with the EM step. One env (B = 1, e.g. independent trials along S): the scales that
     are not kept are masked out, so each scale learns exactly as it would alone. Several envs with some dropped:
     the envs with every scale kept learn, without the EM step, which needs a valid γ̂(t-1) for every stream."""
     if bool(keep.all()):
-        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief)
+        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, prior=prior)
     if keep.shape[0] == 1:
-        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, scale_mask=keep[0])
+        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, scale_mask=keep[0], prior=prior)
     env = keep.all(1)
     if not bool(env.any()):
         return st.gassom
@@ -377,7 +378,7 @@ def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened
         f += 2 * bp * (dim if in_dim is None else in_dim) * dim
     if learn:
         f += 2 * bp * dim * mk + 2 * dim * mk * 2 + 10 * dim * mk  # Σ x pᵀ, B·(Σ p pᵀ), Gram-Schmidt
-        f += 4 * bp * n_nodes * n_nodes  # transition EM (two more (BP x M)(M x M) products)
+        f += 2 * bp * n_nodes * n_nodes  # transition EM: Γ̂(t−1)ᵀ(Γ̂(t) ⊘ Γ̂(t−1)A); Γ̂(t−1)A is the HMM prior's
     return n_scales * f
 
 

@@ -105,6 +105,20 @@ def test_transition_step_and_filter_match_previous_implementation():
     log_trans, stats = gs._transition_step(cfg, st, prev, post)
     ref_lt, ref_stats = _ref_transition_step(cfg, st, prev, post)
     assert torch.equal(stats, ref_stats) and torch.equal(log_trans, ref_lt)
+    # the filter's prediction step handed to the update: the same update, bit for bit, and the filter's own
+    # posterior and prior unchanged by it
+    post2, prior = gs.filter_with_prior(cfg, st, q, prev)
+    kept = prior.predicted.clone()
+    assert torch.equal(post2, post)
+    log_trans2, stats2 = gs._transition_step(cfg, st, prev, post, prior)
+    assert torch.equal(stats2, ref_stats) and torch.equal(log_trans2, ref_lt) and torch.equal(prior.predicted, kept)
+    x = torch.nn.functional.normalize(torch.randn(2, 2, 5, 10, generator=gen), dim=-1)
+    proj = gs.project(st, x)
+    post3, prior3 = gs.filter_with_prior(cfg, st, gs.energy(proj), prev)
+    with_prior = gs.update(cfg, st, x, proj, post3, prev_belief=prev, prior=prior3)
+    without = gs.update(cfg, st, x, proj, post3, prev_belief=prev)
+    for name in ("bases", "log_trans", "trans_stats", "step"):
+        assert torch.equal(getattr(with_prior, name), getattr(without, name)), name
 
 
 def test_win_counts_match_one_hot():
