@@ -11,6 +11,7 @@ graph per step): it is cheap, exact (tested against finite differences) and batc
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -43,6 +44,7 @@ class ActorLayout:
     shapes: tuple[tuple[str, tuple[int, ...]], ...]
 
     @staticmethod
+    @functools.lru_cache(maxsize=16)  # called several times per step; the layout depends on the sizes only
     def of(cfg: ActorConfig) -> "ActorLayout":
         v, p, hv, hp, a = cfg.n_visual, cfg.n_proprio, cfg.n_hidden_visual, cfg.n_hidden_proprio, N_ACTIONS
         return ActorLayout(

@@ -18,6 +18,7 @@ Each trial's arithmetic is then the same as when it runs alone, and so is its re
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, fields, is_dataclass, replace
 from typing import Any, Literal, NamedTuple
@@ -60,6 +61,7 @@ class EncoderConfig(Validated):
             raise ConfigError("stage2_form = 'span' needs a stage 2 (architecture predictive or no_prediction)")
 
 
+@functools.lru_cache(maxsize=16)  # once per step in training: a validated config costs more than reusing it
 def stage2_config(cfg: EncoderConfig) -> s2.Stage2Config:
     """Stage-2 settings in effect: the warm-up (waiting for the predictor to settle) only applies to "predictive";
     the span form's input map already centres x2."""

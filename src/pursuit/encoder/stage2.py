@@ -16,6 +16,7 @@ are the 100-d patches and A holds the fixed stage-1 bases, this removes 40-80% o
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Literal, NamedTuple
@@ -65,6 +66,7 @@ class Stage2Config(Validated):
             raise ConfigError("stage2.pca_dim must be 0 (off) or >= 2: a node's subspace is 2-d")
 
 
+@functools.lru_cache(maxsize=16)  # once per step in training: a validated config costs more than reusing it
 def gassom_config(cfg: Stage2Config, dim: int) -> gassom.GassomConfig:
     """The GASSOM settings of stage 2 for inputs of dimension ``dim`` (1024, or 198 in the exact no-prediction form)."""
     return gassom.GassomConfig(
