@@ -174,8 +174,10 @@ def update_predictor(
     learns = w.sum(0) > 0  # (S,)
     w = w / w.sum(0).clamp_min(1.0)  # (B,S) env weights of the mean gradient, per scale
     err = fwd.p_hat - p  # (B,S,P,N,2)
-    e0, e1, q0, q1 = err[..., 0], err[..., 1], p_prev[..., 0], p_prev[..., 1]  # (B,S,P,N) each
-    g_mat = torch.stack([(e0 * q0).sum(2), (e0 * q1).sum(2), (e1 * q0).sum(2), (e1 * q1).sum(2)], -1)
+    # Σ_i e_i p_i(t-1)ᵀ from two contiguous products over the pairs (p(t-1) and p(t-1) swapped), not four
+    # products of strided halves (the same rounding)
+    same, cross = (err * p_prev).sum(2), (err * p_prev.roll(1, -1)).sum(2)  # (B,S,N,2): Σe0q0, Σe1q1; Σe0q1, Σe1q0
+    g_mat = torch.stack([same[..., 0], cross[..., 0], cross[..., 1], same[..., 1]], -1)
     g_mat = g_mat * (2.0 / n_p)  # dL/dM = (2/P) Σ_i e_i p_i(t-1)ᵀ, row-major (B,S,N,4)
     g_pre = torch.einsum("bsno,snho->bsnh", g_mat, state.w2) * (1 - fwd.hidden.square())  # back through tanh
     eta = _step_size(cfg, p_prev, fwd.hidden, u, w)  # (S,N,1,1)
@@ -199,13 +201,17 @@ def update_predictor(
     return replace(state, w1=w1, b1=b1, w2=w2, b2=b2, step=state.step + learns.to(state.step.dtype))
 
 
+def _pair_sum(z: Tensor) -> Tensor:
+    """z[..., 0] + z[..., 1]: (..., 2) -> (...)."""
+    return z[..., 0] + z[..., 1]
+
+
 def cosine(a: Tensor, b: Tensor, eps: float = 1e-24) -> Tensor:
     """Cosine similarity of 2-vectors along the last axis: (..., 2), (..., 2) -> (...).
 
-    Component arithmetic: reductions over a trailing axis of size 2 are slow strided kernels on a CPU.
-    """
-    a0, a1, b0, b1 = a[..., 0], a[..., 1], b[..., 0], b[..., 1]
-    return (a0 * b0 + a1 * b1) * torch.rsqrt(((a0 * a0 + a1 * a1) * (b0 * b0 + b1 * b1)).clamp_min(eps))
+    Products on the interleaved pairs, then one strided sum per pair: a reduction over a trailing axis of size 2 is
+    a slow strided kernel on a CPU, and a product of strided halves is slower than one contiguous product."""
+    return _pair_sum(a * b) * torch.rsqrt((_pair_sum(a.square()) * _pair_sum(b.square())).clamp_min(eps))
 
 
 def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -218,7 +224,10 @@ def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | Non
     Returns:
         (S,) mean over envs, patches and nodes. Compare with a zero-input control (docs/tuning.md §10.2).
     """
-    gain = (cosine(p_hat, p) - cosine(p_prev, p)).mean(dim=(2, 3))  # (B,S)
+    norm_p = _pair_sum(p.square())  # |p|², shared by both cosines (the same rounding as computing it twice)
+    cos_hat = _pair_sum(p_hat * p) * torch.rsqrt((_pair_sum(p_hat.square()) * norm_p).clamp_min(1e-24))
+    cos_prev = _pair_sum(p_prev * p) * torch.rsqrt((_pair_sum(p_prev.square()) * norm_p).clamp_min(1e-24))
+    gain = (cos_hat - cos_prev).mean(dim=(2, 3))  # (B,S)
     if mask is None:
         return gain.mean(0)
     m = mask.to(gain.dtype)

@@ -108,3 +108,20 @@ def test_scale_mask_keeps_the_other_scale_exactly():
     for k in ("w1", "b1", "w2", "b2"):
         assert torch.equal(getattr(a, k)[1], getattr(st, k)[1]) and torch.equal(getattr(a, k)[0], getattr(both, k)[0])
     assert a.step.tolist() == [1, 0]
+
+
+def test_the_prediction_gain_is_its_first_form_bit_for_bit():
+    """Products on the interleaved pairs and |p|² shared (docs/speed.md) round as the strided-halves form."""
+    def first_cosine(a, b, eps=1e-24):
+        a0, a1, b0, b1 = a[..., 0], a[..., 1], b[..., 0], b[..., 1]
+        return (a0 * b0 + a1 * b1) * torch.rsqrt(((a0 * a0 + a1 * a1) * (b0 * b0 + b1 * b1)).clamp_min(eps))
+
+    g = torch.Generator().manual_seed(4)
+    for shape in ((1, 2, 100, 256, 2), (3, 2, 7, 5, 2)):
+        p_hat, p_prev, p = (torch.randn(*shape, generator=g) for _ in range(3))
+        p[0, 0, 0, 0] = 0.0  # a zero projection: the clamp
+        mask = torch.rand(shape[0], 2, generator=g) > 0.3
+        gain = (first_cosine(p_hat, p) - first_cosine(p_prev, p)).mean(dim=(2, 3))
+        m = mask.to(gain.dtype)
+        assert torch.equal(pr.prediction_gain(p_hat, p_prev, p, mask), (gain * m).sum(0) / m.sum(0).clamp_min(1.0))
+        assert torch.equal(pr.cosine(p_hat, p), first_cosine(p_hat, p))
