@@ -51,6 +51,23 @@ def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return out
 
 
+def _segments(chain: list[Joint], moving: frozenset[str]):
+    """A chain as fixed transforms between its moving joints (the revolute joints named in ``moving``; the others
+    stay at 0): prefixes (4,4) each ending at a moving joint's frame, their names, the axes' skew matrices and
+    their squares (J,3,3), and the fixed tail after the last one. tf = Π_i (prefix_i · R_i) · tail."""
+    prefixes, names, axes = [], [], []
+    acc = np.eye(4)
+    for j in chain:
+        acc = acc @ j.origin
+        if j.revolute and j.name in moving:
+            prefixes.append(acc)
+            names.append(j.name)
+            axes.append(j.axis)
+            acc = np.eye(4)
+    skew = np.array([[[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]] for a in axes], np.float64).reshape(-1, 3, 3)
+    return prefixes, names, skew, skew @ skew, acc
+
+
 def _floats(text: str | None, default: str) -> np.ndarray:
     return np.array([float(x) for x in (text or default).split()], np.float64)
 
@@ -88,6 +105,7 @@ class Kinematics:
         # the last pose of each chain and the joint values it came from: a world step asks for the same hand and
         # eye poses several times (moving the arm, rendering, the gaze on the palm), at 0.2-0.5 ms each
         self._last: dict[str, tuple[bytes, np.ndarray]] = {}
+        self._segments: dict[tuple, tuple] = {}  # the fixed parts of each chain (see _fk)
 
     def _cached(self, chain: str, joint_values: tuple, compute) -> np.ndarray:
         """``compute()``, or a copy of the last result of ``chain`` when its ``joint_values`` (arrays or None) are
@@ -106,15 +124,26 @@ class Kinematics:
             link = joints[link].parent
         return chain[::-1]
 
-    @staticmethod
-    def _fk(chain: list[Joint], q: dict[str, np.ndarray], batch: int) -> np.ndarray:
-        """Pose (B,4,4) of the chain's last link; ``q`` maps joint names to (B,) rad (missing joints are 0)."""
+    def _fk(self, chain: list[Joint], q: dict[str, np.ndarray], batch: int) -> np.ndarray:
+        """Pose (B,4,4) of the chain's last link; ``q`` maps joint names to (B,) rad (missing joints are 0).
+
+        The fixed transforms between the moving joints are multiplied once per chain and set of moving joints
+        (:func:`_segments`), and the joints' rotations come from one Rodrigues evaluation: 2 small products per
+        moving joint instead of one per joint plus a rotation matrix each (docs/speed.md, "The forward kinematics")."""
+        key = (id(chain), frozenset(q))  # the chains are this object's own lists
+        if key not in self._segments:
+            self._segments[key] = _segments(chain, key[1])
+        prefixes, names, skew, skew_sq, tail = self._segments[key]
+        if not names:
+            return np.tile(tail, (batch, 1, 1))
+        angle = np.stack([np.broadcast_to(np.asarray(q[n], np.float64), (batch,)) for n in names], -1)  # (B,J)
+        s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+        rot = np.eye(3) + s * skew + (1 - c) * skew_sq  # (B,J,3,3), Rodrigues
         tf = np.tile(np.eye(4), (batch, 1, 1))
-        for j in chain:
-            tf = tf @ j.origin
-            if j.revolute and j.name in q:
-                tf = tf @ axis_angle_matrix(j.axis, np.broadcast_to(q[j.name], (batch,)))
-        return tf
+        for i, prefix in enumerate(prefixes):
+            tf = tf @ prefix
+            tf[:, :3, :3] = tf[:, :3, :3] @ rot[:, i]  # a rotation has no translation: only the 3 x 3 block moves
+        return tf @ tail
 
     def hand_pose(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None) -> np.ndarray:
         """World pose of ``r_hand``.

@@ -39,3 +39,28 @@ def test_a_repeated_pose_is_served_from_the_last_one_and_equals_a_fresh_computat
         fresh._last.clear()
         assert np.array_equal(kin.eye_pose(eye), fresh.eye_pose(eye))
     assert not np.array_equal(kin.hand_pose(arms[0]), kin.hand_pose(arms[1]))
+
+
+def _chain_as_first_written(chain, q, batch):
+    """The forward kinematics joint by joint, a 4 x 4 rotation matrix per moving joint (the form it replaced)."""
+    from pursuit.world.kinematics import axis_angle_matrix
+
+    tf = np.tile(np.eye(4), (batch, 1, 1))
+    for j in chain:
+        tf = tf @ j.origin
+        if j.revolute and j.name in q:
+            tf = tf @ axis_angle_matrix(j.axis, np.broadcast_to(q[j.name], (batch,)))
+    return tf
+
+
+def test_the_precomposed_chains_equal_the_joint_by_joint_product(kin):
+    """Fixed transforms multiplied once and one Rodrigues evaluation (docs/speed.md): the same poses to float64
+    round-off, for the hand (arm and wrist moving, the torso at 0) and the eye, one pose or several."""
+    from pursuit.world.robot import ARM_JOINTS, EYE_JOINTS, WRIST_JOINTS
+
+    rng = np.random.default_rng(3)
+    for batch in (1, 4):
+        arm = {n: rng.uniform(-1.5, 1.5, batch) for n in (*ARM_JOINTS, *WRIST_JOINTS)}
+        eye = {n: rng.uniform(-0.6, 0.6, batch) for n in EYE_JOINTS}
+        for chain, q in ((kin._hand_chain, arm), (kin._eye_chain, eye), (kin._eye_chain, {})):
+            assert np.allclose(kin._fk(chain, q, batch), _chain_as_first_written(chain, q, batch), rtol=0, atol=1e-14)
