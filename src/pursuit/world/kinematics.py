@@ -145,12 +145,14 @@ class Kinematics:
             tf[:, :3, :3] = tf[:, :3, :3] @ rot[:, i]  # a rotation has no translation: only the 3 x 3 block moves
         return tf @ tail
 
-    def hand_pose(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None) -> np.ndarray:
+    def hand_pose(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None, slot: str = "hand") -> np.ndarray:
         """World pose of ``r_hand``.
 
         Args:
             arm_deg: (B,4) shoulder pitch, roll, yaw, elbow in deg.
             wrist_deg: (B,3) or (3,) prosup, pitch, yaw in deg; None: the config's fixed wrist.
+            slot: which last pose to reuse and keep: a pose of another arm than the robot's own (the plane's
+                virtual palm) takes its own slot, so that it does not evict the real hand's.
 
         Returns:
             (B,4,4) float64 homogeneous transforms r_hand -> world (m).
@@ -168,11 +170,11 @@ class Kinematics:
                 q.update({name: w[:, i] for i, name in enumerate(WRIST_JOINTS)})
             return self._fk(self._hand_chain, q, len(arm))
 
-        return self._cached("hand", (arm_deg, wrist), compute)
+        return self._cached(slot, (arm_deg, wrist), compute)
 
-    def palm_center(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None) -> np.ndarray:
+    def palm_center(self, arm_deg: np.ndarray, wrist_deg: np.ndarray | None = None, slot: str = "hand") -> np.ndarray:
         """World position (B,3) in m of the configured palm point (``RobotConfig.palm_point_m`` in r_hand)."""
-        tf = self.hand_pose(arm_deg, wrist_deg)
+        tf = self.hand_pose(arm_deg, wrist_deg, slot)
         return tf[:, :3, :3] @ self.palm_point + tf[:, :3, 3]
 
     def eye_pose(self, eye_deg: np.ndarray) -> np.ndarray:
@@ -202,6 +204,11 @@ class Kinematics:
         pan = np.arcsin(np.clip(d[:, 0], -1.0, 1.0))
         tilt = np.arctan2(-d[:, 1], d[:, 2])
         return np.degrees(np.stack([pan, tilt], axis=-1))
+
+    @property
+    def eye_centre(self) -> np.ndarray:
+        """(3,) world position of the eye's centre (m): the camera's origin, which the eye turns about."""
+        return self._zero_eye[:3, 3].copy()
 
     @property
     def _zero_eye(self) -> np.ndarray:

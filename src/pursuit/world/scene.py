@@ -215,8 +215,8 @@ class World:
             self.arm_deg = self.arm_babbler.next_sample()
         else:
             self.arm_deg = self.cfg.arm_rest.pose
-            virtual_palm = self.kin.palm_center(self.plane_babbler.next_sample()[None])[0]
-            eye = self.kin.eye_pose(np.zeros((1, 2)))[0, :3, 3]
+            virtual_palm = self.kin.palm_center(self.plane_babbler.next_sample()[None], slot="virtual palm")[0]
+            eye = self.kin.eye_centre  # not eye_pose(0): that would evict the real eye's last pose
             direction = (virtual_palm - eye) / np.linalg.norm(virtual_palm - eye)
             self.plane_center, normal, size = self._plane_pose(direction, self.distance)
             self.renderer.set_plane(self.plane_center, normal, size)
