@@ -83,7 +83,7 @@ def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
         coefs.append(cj)
         # G[j, :] (G symmetric) by whole rows: index_select is ~9x faster than an element-wise gather here
         torch.index_select(gram_rows, 0, (j + row_offset).flatten(), out=rows)
-        c.sub_(cj * rows.view(s, r, k))  # not addcmul_: its fused multiply-add rounds differently
+        c.sub_(rows.view(s, r, k).mul_(cj))  # in the rows' buffer; not addcmul_: its fused multiply-add rounds differently
     # a_j += c_j in pursuit order, in one pass (scatter_add accumulates along the index in order)
     return torch.zeros_like(c).scatter_add_(-1, torch.cat(picks, -1), torch.cat(coefs, -1))
 
