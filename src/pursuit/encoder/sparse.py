@@ -115,7 +115,8 @@ def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,
         return out, st
     w = (w / (w.sum(0) * p).clamp_min(1.0)).transpose(0, 1).repeat_interleave(p, dim=1)  # (S,BP) patch-mean weights
     dd = st.dictionary + cfg.lr * (r * w[..., None]).transpose(1, 2) @ a  # (S,D,K)
-    dd = dd / dd.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    # unit columns; the norm over the middle axis as a sum of squares: torch's norm kernel there is 3-5x slower
+    dd = dd / dd.square().sum(1, keepdim=True).sqrt_().clamp_min(1e-12)
     if not bool(learns.all()):
         dd = torch.where(learns[:, None, None], dd, st.dictionary)
     return out, replace(st, dictionary=dd, step=st.step + learns.to(st.step.dtype))
