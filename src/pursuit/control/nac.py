@@ -18,6 +18,7 @@ the step that learns (1e-3 does not).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Literal
 
 import torch
@@ -187,14 +188,9 @@ def nac_update(
     alpha_p = actor_step_now(cfg, n).to(state.theta.dtype)[:, None, None]
     theta = (1 - alpha_p * cfg.actor_decay) * state.theta + alpha_p * ascent
     keep = allowed.to(torch.bool)
-    theta_average = state.theta_average
-    if cfg.actor_average_half_life > 0:
-        theta_average = torch.lerp(theta_average, theta, 1.0 - 2.0 ** (-1.0 / cfg.actor_average_half_life))
-    every = bool(keep.all())  # the usual step: no trial skips it, so no torch.where copy of the (B, 2, n_params)
-
-    def kept(updated: Tensor, old: Tensor) -> Tensor:
-        return updated if every else torch.where(keep.view(-1, *([1] * (old.dim() - 1))), updated, old)
-
+    kept = partial(_kept, keep, bool(keep.all()))
+    theta_average = state.theta_average if cfg.actor_average_half_life <= 0 else torch.lerp(
+        state.theta_average, theta, 1.0 - 2.0 ** (-1.0 / cfg.actor_average_half_life))
     new = replace(state,  # dark_theta, the policy for the dark, is kept: control/dark.py updates it
         theta=kept(theta, state.theta),
         advantage=kept(advantage, state.advantage),
@@ -209,6 +205,12 @@ def nac_update(
     residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),
                  "advantage_norm": advantage.norm(dim=(-2, -1)), "advantage_residual_sq": residual.square()}
+
+
+def _kept(keep: Tensor, every: bool, updated: Tensor, old: Tensor) -> Tensor:
+    """``updated`` for the trials in ``keep`` (B,), ``old`` for the others; without a copy when ``every`` trial is
+    kept (the usual step: no torch.where pass over the (B, 2, n_params) tensors)."""
+    return updated if every else torch.where(keep.view(-1, *([1] * (old.dim() - 1))), updated, old)
 
 
 def evaluated_theta(cfg: NacConfig, state: NacState) -> Tensor:

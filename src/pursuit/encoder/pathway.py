@@ -7,8 +7,7 @@ predictor (+update) -> stage 2 (+update) -> phi_v; plus the two Fig. 11 comparis
 * "sparse_coding" (Fig. 11D, docs/model.md §7.2): matching pursuit on [x(t-1); x(t)], no stage 2, no predictor.
 The reward (Eq. 11-12) always comes from stage 1, so it is the same for all three pathways.
 
-The proprioceptive normalisation (phi_p and the predictor input u) lives in :mod:`pursuit.encoder.features`;
-``encode_step`` receives the already normalised u.
+The proprioceptive normalisation (phi_p, the predictor input u) is in :mod:`pursuit.encoder.features`.
 
 Independent trials: the leading dimension B of ``encode_step`` holds B independent trials, each with its own
 learned parameters. Every learned part already keeps one independent map per scale along its S axis, so B trials
@@ -107,10 +106,8 @@ class EncoderOutput(NamedTuple):
     diagnostics: dict[str, Tensor]  # (B, S) per trial and scale: pred_gain, s2_entropy, s2_switch_rate, ...
 
 
-def init_encoder(
-    cfg: EncoderConfig, gen: torch.Generator, device: str | torch.device = "cpu",
-    stage1_state: gs.GassomState | None = None,
-) -> EncoderState:
+def init_encoder(cfg: EncoderConfig, gen: torch.Generator, device: str | torch.device = "cpu",
+                 stage1_state: gs.GassomState | None = None) -> EncoderState:
     """Fresh encoder of one trial around a fixed stage 1 (several: :func:`stack_trials` of several).
 
     Args:
@@ -184,8 +181,7 @@ def _stage2_input(cfg: EncoderConfig, st: EncoderState, x: Tensor, x_prev: Tenso
     if cfg.architecture != "predictive":
         return torch.cat([x, x_prev], dim=-1), lambda st: st, {}
     fwd = pred.forward(st.predictor, p_prev, u)
-    # p_hat = p right after a reset (docs/model.md §4); without one, no copy
-    q = fwd.p_hat if bool(keep.all()) else torch.where(keep[:, :, None, None, None], fwd.p_hat, p)
+    q = fwd.p_hat if bool(keep.all()) else torch.where(keep[:, :, None, None, None], fwd.p_hat, p)  # p after a reset
     diag = {"pred_gain": pred.prediction_gain(fwd.p_hat, p_prev, p, keep)}  # streams with a real p(t-1) only
 
     def learn(new: EncoderState) -> EncoderState:
@@ -261,11 +257,9 @@ def encode(
     p = gs.project(state.stage1, x)  # (1,B·S,P,N,2), Eq. 2
     keep = ~state.fresh  # (B,)
     keep_streams = keep.repeat_interleave(N_SCALES)[None]  # (1,B·S)
-    if bool(keep.all()):  # the usual step: no stream restarts, so no (1,B·S,P,N,2) copy by torch.where
-        p_prev, x_prev = state.p_prev, state.x_prev
-    else:
-        p_prev = torch.where(keep_streams[:, :, None, None, None], state.p_prev, p)
-        x_prev = torch.where(keep_streams[:, :, None, None], state.x_prev, x)
+    every = bool(keep.all())  # usually no stream restarts: then no (1,B·S,P,N,2) copy by torch.where
+    p_prev = state.p_prev if every else torch.where(keep_streams[:, :, None, None, None], state.p_prev, p)
+    x_prev = state.x_prev if every else torch.where(keep_streams[:, :, None, None], state.x_prev, x)
     r = feat.reward(_unfold(p, n_trials), _unfold(p_prev, n_trials))  # (B,) Eq. 11-12; exactly 0 on fresh streams
     u_streams = _fold(u[:, None, :].expand(-1, N_SCALES, -1))  # (1,B·S,12)
     phi_v, r_sc, learn_parts, diag = _visual(cfg, state, x, x_prev, p, p_prev, u_streams, keep_streams)
