@@ -215,7 +215,8 @@ def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor
 def filter_with_prior(cfg: GassomConfig, state: GassomState, energy: Tensor,
                       belief: Tensor | None) -> tuple[Tensor, Prior | None]:
     """:func:`filter`, and its prediction step γ̂(t−1)·A, which :func:`update` takes as ``prior`` so that the
-    transition update does not compute the same product again (docs/speed.md, "The HMM's prediction once")."""
+    transition update does not compute the same product again (docs/speed.md, "The non-GEMM work of a
+    training iteration")."""
     logit = beta(cfg) * energy
     prior = _prior(cfg, state, belief)
     if prior is not None:
@@ -247,7 +248,7 @@ def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tens
     win = argmax_last(posterior)  # (B,S,P)
     rows = idx.index_select(0, win.flatten()).view(*win.shape, -1)  # (B,S,P,N) indexes into each scale's table
     offset = torch.arange(s, device=rows.device).mul_(table.shape[1]).view(1, s, 1, 1)
-    # G[c] row per sample; index_select on the flat table is take's result at half its time (docs/speed.md)
+    # G[c] row per sample: index_select on the flat table gives take's result in half its time (docs/speed.md)
     return table.view(-1).index_select(0, (rows + offset).view(-1)).view(rows.shape)
 
 
@@ -391,7 +392,6 @@ def load_state(d: dict[str, Tensor], device: str | torch.device | None = None) -
 
 __all__ = [
     "GassomConfig", "GassomState", "Prior", "beta", "energy", "filter", "filter_with_prior", "fixed_transition",
-    "init_state",
-    "load_state", "neighbourhood", "normalise", "project", "schedules",
-    "state_dict", "transition", "update",
+    "init_state", "load_state", "neighbourhood", "normalise", "project", "schedules", "state_dict", "transition",
+    "update",
 ]

@@ -1,9 +1,9 @@
 """Reductions the encoder's hot paths take many times per step (encoder layer).
 
 torch's last-axis ``argmax`` kernel on a CPU runs at a few ns per element: on the (2, 100, 256) correlations of the
-matching pursuit it takes about 120 µs against NumPy's 20 µs and ``amax``'s 13 µs (one thread, docs/speed.md,
-"The argmax through NumPy"). The pursuit takes ten per step, the GASSOM neighbourhood and the stage-2 diagnostics
-three more.
+matching pursuit it takes about 120 µs against NumPy's 20 µs and ``amax``'s 13 µs (one thread; docs/speed.md,
+"The non-GEMM work of a training iteration"). The pursuit takes ten per step, the GASSOM neighbourhood and the
+stage-2 diagnostics three more.
 """
 
 from __future__ import annotations

@@ -319,7 +319,7 @@ def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: flo
     """Per-iteration scalars of one trial of the batch for the metrics window (``steps``: one per trial).
 
     The tensors go to NumPy once and the scalars are taken there: a torch op and a ``float()`` per scalar cost more
-    than the arithmetic (docs/speed.md, "The per-step diagnostics")."""
+    than the arithmetic (docs/speed.md, "The non-GEMM work of a training iteration")."""
     s = steps[trial]
     err = s.target_velocity_deg - s.eye_velocity_deg
     probs = decision.probs[trial].double().cpu().numpy()  # (2, 11)

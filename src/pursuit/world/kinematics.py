@@ -129,7 +129,8 @@ class Kinematics:
 
         The fixed transforms between the moving joints are multiplied once per chain and set of moving joints
         (:func:`_segments`), and the joints' rotations come from one Rodrigues evaluation: 2 small products per
-        moving joint instead of one per joint plus a rotation matrix each (docs/speed.md, "The forward kinematics")."""
+        moving joint instead of one per joint plus a rotation matrix each (docs/speed.md, "The non-GEMM work of a
+        training iteration")."""
         key = (id(chain), frozenset(q))  # the chains are this object's own lists
         if key not in self._segments:
             self._segments[key] = _segments(chain, key[1])
