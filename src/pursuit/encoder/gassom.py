@@ -291,9 +291,7 @@ def _transition_step(
     b, s, p, n = post.shape
     g0 = prev.transpose(0, 1).reshape(s, b * p, n)
     g1 = post.transpose(0, 1).reshape(s, b * p, n)
-    if prior is None:
-        trans = state.log_trans.exp()
-        prior = Prior(trans, torch.bmm(g0, trans).clamp_min_(1e-30))
+    prior = prior if prior is not None else _prior(cfg, state, prev)  # cfg.prior is "learned" here: never None
     a = prior.trans
     ratio = g1 / prior.predicted  # (S,BP,N), out of place: the prior may be the filter's
     xi = torch.bmm(g0.transpose(1, 2), ratio).mul_(a).div_(b * p)  # (S,N,N), sums to 1 per scale

@@ -206,12 +206,14 @@ def _pair_sum(z: Tensor) -> Tensor:
     return z[..., 0] + z[..., 1]
 
 
-def cosine(a: Tensor, b: Tensor, eps: float = 1e-24) -> Tensor:
-    """Cosine similarity of 2-vectors along the last axis: (..., 2), (..., 2) -> (...).
+def cosine(a: Tensor, b: Tensor, eps: float = 1e-24, b_sq: Tensor | None = None) -> Tensor:
+    """Cosine similarity of 2-vectors along the last axis: (..., 2), (..., 2) -> (...); ``b_sq`` (...) is |b|² when
+    the caller already has it (the same rounding as computing it here).
 
     Products on the interleaved pairs, then one strided sum per pair: a reduction over a trailing axis of size 2 is
     a slow strided kernel on a CPU, and a product of strided halves is slower than one contiguous product."""
-    return _pair_sum(a * b) * torch.rsqrt((_pair_sum(a.square()) * _pair_sum(b.square())).clamp_min(eps))
+    b_sq = _pair_sum(b.square()) if b_sq is None else b_sq
+    return _pair_sum(a * b) * torch.rsqrt((_pair_sum(a.square()) * b_sq).clamp_min(eps))
 
 
 def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -224,10 +226,8 @@ def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | Non
     Returns:
         (S,) mean over envs, patches and nodes. Compare with a zero-input control (docs/tuning.md §10.2).
     """
-    norm_p = _pair_sum(p.square())  # |p|², shared by both cosines (the same rounding as computing it twice)
-    cos_hat = _pair_sum(p_hat * p) * torch.rsqrt((_pair_sum(p_hat.square()) * norm_p).clamp_min(1e-24))
-    cos_prev = _pair_sum(p_prev * p) * torch.rsqrt((_pair_sum(p_prev.square()) * norm_p).clamp_min(1e-24))
-    gain = (cos_hat - cos_prev).mean(dim=(2, 3))  # (B,S)
+    p_sq = _pair_sum(p.square())  # |p|², shared by both cosines
+    gain = (cosine(p_hat, p, b_sq=p_sq) - cosine(p_prev, p, b_sq=p_sq)).mean(dim=(2, 3))  # (B,S)
     if mask is None:
         return gain.mean(0)
     m = mask.to(gain.dtype)

@@ -41,16 +41,6 @@ def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     return np.stack([np.stack(row, -1) for row in rows], -2)
 
 
-def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotations (B,4,4) about the unit ``axis`` (3,) by ``angle`` (B,) rad (Rodrigues)."""
-    angle = np.asarray(angle, np.float64)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    out = np.tile(np.eye(4), (len(angle), 1, 1))
-    out[:, :3, :3] = np.eye(3) + s * k + (1 - c) * (k @ k)
-    return out
-
-
 def _segments(chain: list[Joint], moving: frozenset[str]):
     """A chain as fixed transforms between its moving joints (the revolute joints named in ``moving``; the others
     stay at 0): prefixes (4,4) each ending at a moving joint's frame, their names, the axes' skew matrices and
@@ -255,7 +245,6 @@ def project(eye_pose: np.ndarray, points: np.ndarray, focal_px: float, width: in
 __all__ = [
     "Joint",
     "Kinematics",
-    "axis_angle_matrix",
     "parse_joints",
     "project",
     "rpy_matrix",

@@ -41,15 +41,22 @@ def test_a_repeated_pose_is_served_from_the_last_one_and_equals_a_fresh_computat
     assert not np.array_equal(kin.hand_pose(arms[0]), kin.hand_pose(arms[1]))
 
 
+def _axis_angle_matrix(axis, angle):
+    """Rotations (B,4,4) about the unit ``axis`` (3,) by ``angle`` (B,) rad (Rodrigues), one joint at a time."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    out = np.tile(np.eye(4), (len(angle), 1, 1))
+    out[:, :3, :3] = np.eye(3) + s * k + (1 - c) * (k @ k)
+    return out
+
+
 def _chain_as_first_written(chain, q, batch):
     """The forward kinematics joint by joint, a 4 x 4 rotation matrix per moving joint (the form it replaced)."""
-    from pursuit.world.kinematics import axis_angle_matrix
-
     tf = np.tile(np.eye(4), (batch, 1, 1))
     for j in chain:
         tf = tf @ j.origin
         if j.revolute and j.name in q:
-            tf = tf @ axis_angle_matrix(j.axis, np.broadcast_to(q[j.name], (batch,)))
+            tf = tf @ _axis_angle_matrix(j.axis, np.broadcast_to(np.asarray(q[j.name], np.float64), (batch,)))
     return tf
 
 
