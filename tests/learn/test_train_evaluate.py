@@ -49,8 +49,9 @@ def uninterrupted(tmp_path_factory):
     return get
 
 
-@pytest.mark.parametrize("extra", [PAPER_SIZE, ("learner.visual_norm.whiten_every=25",), ("learner.encoder.stage2.pca_dim=64",)],
-                         ids=["paper_size", "whiten_often", "stage2_pca"])
+@pytest.mark.parametrize("extra", [PAPER_SIZE, ("learner.visual_norm.whiten_every=25",), ("learner.encoder.stage2.pca_dim=64",),
+                                   ("learner.controller.actor_rule=expected",)],
+                         ids=["paper_size", "whiten_often", "stage2_pca", "expected_rule"])
 def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterrupted, learner_diff, run_metrics):
     """Killed between checkpoints and resumed: the same metrics and final state, bit for bit (also with the whitener
     recomputed several times on either side of the kill)."""

@@ -10,6 +10,11 @@ One transition (s, a, r, s') per call, batched over B independent trials (docs/m
     θ  ← (1 - α_p λ) θ + α_p w                        actor along the natural gradient, with L2 decay
                                                       (α_p constant, or annealed: :func:`actor_step_now`)
 
+``actor_rule = "expected"`` replaces the last two lines by an advantage model per axis,
+Â_k(s, a) = c_k[a] + a·(u_kᵀ f(s)) with a the acceleration in deg/sample², fitted to δ by normalised LMS, and the
+actor climbs Σ_a π(a|s) Â(s, a) at every state it acts in (:func:`expected_advantage_logits`; docs/controller.md,
+"The expected policy gradient on a learned advantage model").
+
 The two axes form one product policy: ψ = [ψ_pan; ψ_tilt] and ψᵀw sums over both (docs/model.md §11 #10);
 ``joint_axes = false`` gives each axis its own advantage fit instead. docs/tuning.md §1, §8 measured α_p = 0.1 as
 the step that learns (1e-3 does not).
@@ -19,13 +24,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import partial
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
 from pursuit.control.policy import N_AXES, ActorConfig, init_actor
+from pursuit.world.eye import ACTIONS_DEG, N_ACTIONS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,9 +55,12 @@ class NacConfig(Validated):
                                "the proprioceptive pathway; 0 keeps it)")
     norm_ema_rate: float = param(1e-3, low=0.0, high=1.0, low_open=True, doc="rate of the E|f|^2, E|psi|^2 averages")
     joint_axes: bool = param(True, doc="one advantage fit for the (pan, tilt) product policy")
-    actor_rule: Literal["natural", "vanilla"] = param(
+    actor_rule: Literal["natural", "vanilla", "expected"] = param(
         "vanilla", doc="natural: theta follows the advantage weights w (Bhatnagar et al. Algorithm 3, the paper's "
-        "NAC); vanilla: theta follows delta x psi (the plain actor-critic gradient; w is not fitted)")
+        "NAC); vanilla: theta follows delta x psi (the plain actor-critic gradient; w is not fitted); expected: theta "
+        "follows the gradient of sum_a pi(a|s) A(s,a) for a learned advantage model A, at every state it acts in")
+    action_model_step: float = param(0.1, low=0.0, doc="alpha_q0 of the expected rule's advantage model "
+                                     "A_k(s,a) = c_k[a] + a u_k.f(s), divided by max(E|x|^2, |x|^2)")
     td_normalise: bool = param(False, doc="the actor's step uses delta / sqrt(E[delta^2]) (running, rate norm_ema_rate): "
                                "the same step size whatever the reward's scale (e.g. hand against plane sessions)")
     entropy_bonus: float = param(0.05, low=0.0, doc="beta: the actor also climbs beta x the policy entropy's gradient "
@@ -102,6 +111,8 @@ class NacState:
     td_sq_ema: Tensor  # (B,) E[δ²] for ``td_normalise``
     theta_average: Tensor  # (B, 2, n_params) the moving average of θ (``actor_average_half_life``); θ when off
     dark_theta: Tensor  # (B, 2, n_params) the policy for the dark (``dark_policy_step``); its initial θ when off
+    action_model: Tensor  # (B, 2, n_features + 11) [u_k; c_k] of the expected rule's advantage model; 0 when off
+    action_sq_ema: Tensor  # (B,) E‖x‖² of the advantage model's inputs
 
 
 def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") -> NacState:
@@ -120,7 +131,19 @@ def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") 
         td_sq_ema=zeros.clone(),
         theta_average=theta.clone(),
         dark_theta=theta.clone(),
+        action_model=torch.zeros(n_trials, N_AXES, n_features + N_ACTIONS, device=device),
+        action_sq_ema=zeros.clone(),
     )
+
+
+def load_nac_state(d: dict[str, Tensor]) -> NacState:
+    """A :class:`NacState` from its checkpointed fields; a checkpoint written before the expected rule existed
+    gets its advantage model at zero (the other rules never read it)."""
+    if "action_model" not in d:
+        n_trials, n_features = d["critic"].shape[0], d["critic"].shape[1] - 1
+        d = {**d, "action_model": torch.zeros(n_trials, N_AXES, n_features + N_ACTIONS, device=d["critic"].device),
+             "action_sq_ema": torch.zeros(n_trials, device=d["critic"].device)}
+    return NacState(**d)
 
 
 def actor_step_now(cfg: NacConfig, n_updates: Tensor) -> Tensor:
@@ -153,6 +176,7 @@ def nac_update(
     reward: Tensor,
     features: Tensor,
     allowed: Tensor,
+    actions_prev: Tensor | None = None,
 ) -> tuple[NacState, dict[str, Tensor]]:
     """One NAC step for the transition (s_prev, a_prev, reward, s).
 
@@ -160,57 +184,141 @@ def nac_update(
         features_prev: (B, 528) f(s_prev); psi_prev: (B, 2, n_params) ψ of the action taken in s_prev.
         reward: (B,) r for that action; features: (B, 528) f(s).
         allowed: (B,) bool; False skips the update (first step after a reset: the frames are unrelated).
+        actions_prev: (B, 2) int64 a_prev, needed by the expected rule's advantage model.
 
     Returns:
         The new state and diagnostics (δ, ‖w‖) per trial.
     """
     n = state.n_updates
     f_sq = (features_prev**2).sum(-1) + 1.0  # +1: the bias input
-    psi_sq = (psi_prev**2).sum((-2, -1))
     f_ema = _ema(cfg, state.feature_sq_ema, f_sq, n)
-    psi_ema = _ema(cfg, state.psi_sq_ema, psi_sq, n)
     avg = state.average_reward + cfg.average_reward_step * (reward - state.average_reward)
     delta = reward - avg + cfg.discount * critic_value(state, features) - critic_value(state, features_prev)
     alpha_v = cfg.critic_step / torch.maximum(f_ema, f_sq)
-    alpha_n = cfg.advantage_step / torch.maximum(psi_ema, psi_sq).clamp_min(1e-12)
     f_aug = torch.cat([features_prev, torch.ones_like(features_prev[:, :1])], dim=-1)
     critic = state.critic + (alpha_v * delta)[:, None] * f_aug
-    fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
-    if cfg.joint_axes:
-        fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)
     td_sq = _ema(cfg, state.td_sq_ema, delta.square(), n)
     actor_delta = delta / td_sq.sqrt().clamp_min(1e-6) if cfg.td_normalise else delta
-    if cfg.actor_rule == "natural":
-        advantage = state.advantage + (alpha_n[:, None] * (actor_delta[:, None] - fit))[..., None] * psi_prev
-        ascent = advantage
-    else:  # vanilla: the stochastic policy gradient δ·ψ, with the TD error as the advantage estimate
-        advantage, ascent = state.advantage, actor_delta[:, None, None] * psi_prev
+    rule = _actor_rule_step(cfg, state, features_prev, psi_prev, actions_prev, actor_delta)
     alpha_p = actor_step_now(cfg, n).to(state.theta.dtype)[:, None, None]
-    theta = (1 - alpha_p * cfg.actor_decay) * state.theta + alpha_p * ascent
+    theta = (1 - alpha_p * cfg.actor_decay) * state.theta + alpha_p * rule.ascent
     keep = allowed.to(torch.bool)
     kept = partial(_kept, keep, bool(keep.all()))
     theta_average = state.theta_average if cfg.actor_average_half_life <= 0 else torch.lerp(
         state.theta_average, theta, 1.0 - 2.0 ** (-1.0 / cfg.actor_average_half_life))
     new = replace(state,  # dark_theta, the policy for the dark, is kept: control/dark.py updates it
         theta=kept(theta, state.theta),
-        advantage=kept(advantage, state.advantage),
+        advantage=kept(rule.advantage, state.advantage),
         critic=kept(critic, state.critic),
         average_reward=kept(avg, state.average_reward),
         feature_sq_ema=kept(f_ema, state.feature_sq_ema),
-        psi_sq_ema=kept(psi_ema, state.psi_sq_ema),
+        psi_sq_ema=kept(rule.psi_sq_ema, state.psi_sq_ema),
         n_updates=n + keep.to(n.dtype),
         td_sq_ema=kept(td_sq, state.td_sq_ema),
         theta_average=kept(theta_average, state.theta_average),
+        action_model=kept(rule.action_model, state.action_model),
+        action_sq_ema=kept(rule.action_sq_ema, state.action_sq_ema),
     )
-    residual = torch.where(keep, delta - fit[:, 0] if cfg.joint_axes else delta - fit.mean(-1), torch.zeros_like(delta))
+    residual = torch.where(keep, delta - rule.fit, torch.zeros_like(delta))
     return new, {"td_error": torch.where(keep, delta, torch.zeros_like(delta)),
-                 "advantage_norm": advantage.norm(dim=(-2, -1)), "advantage_residual_sq": residual.square()}
+                 "advantage_norm": rule.advantage.norm(dim=(-2, -1)), "advantage_residual_sq": residual.square()}
+
+
+class _RuleStep(NamedTuple):
+    advantage: Tensor  # (B, 2, n_params) w after the step
+    ascent: Tensor | float  # what θ climbs now, times α_p: w (natural), δψ (vanilla), nothing (expected)
+    psi_sq_ema: Tensor  # (B,) E‖ψ‖²
+    action_model: Tensor  # (B, 2, n_features + 11) the expected rule's advantage model after the step
+    action_sq_ema: Tensor  # (B,)
+    fit: Tensor  # (B,) the advantage fit of (s_prev, a_prev) before the step, against which δ's residual is logged
+
+
+def _actor_rule_step(cfg: NacConfig, state: NacState, features_prev: Tensor, psi_prev: Tensor,
+                     actions_prev: Tensor | None, actor_delta: Tensor) -> _RuleStep:
+    """The actor rule's part of :func:`nac_update`: the advantage fit (ψᵀw, or the expected rule's model) and what θ
+    climbs at this update."""
+    psi_sq = (psi_prev**2).sum((-2, -1))
+    psi_ema = _ema(cfg, state.psi_sq_ema, psi_sq, state.n_updates)
+    fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
+    if cfg.joint_axes:
+        fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)
+    fit_logged = fit[:, 0] if cfg.joint_axes else fit.mean(-1)
+    if cfg.actor_rule == "natural":
+        alpha_n = cfg.advantage_step / torch.maximum(psi_ema, psi_sq).clamp_min(1e-12)
+        advantage = state.advantage + (alpha_n[:, None] * (actor_delta[:, None] - fit))[..., None] * psi_prev
+        return _RuleStep(advantage, advantage, psi_ema, state.action_model, state.action_sq_ema, fit_logged)
+    if cfg.actor_rule == "vanilla":  # the stochastic policy gradient δ·ψ, with the TD error as the advantage estimate
+        return _RuleStep(state.advantage, actor_delta[:, None, None] * psi_prev, psi_ema, state.action_model,
+                         state.action_sq_ema, fit_logged)
+    # expected: the advantage model learns here; θ climbs it at the states it acts in (expected_advantage_logits)
+    model, model_ema, model_fit = _fit_action_model(cfg, state, features_prev, actions_prev, actor_delta)
+    return _RuleStep(state.advantage, 0.0, psi_ema, model, model_ema, model_fit[:, 0])
+
+
+def _fit_action_model(cfg: NacConfig, state: NacState, features_prev: Tensor, actions_prev: Tensor | None,
+                      target: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """One normalised LMS step of the advantage model towards ``target`` (B,), the TD error of (s_prev, a_prev):
+    [u; c] ← [u; c] + α_q (δ − Σ_k x_kᵀ[u_k; c_k]) x, α_q = α_q0 / max(E‖x‖², ‖x‖²), x = x(s_prev, a_prev) of
+    :func:`action_model_inputs` (both axes at once: δ is fitted by the sum of the two axes' advantages).
+    Returns the new model (B, 2, n_features + 11), E‖x‖² (B,) and the fit before the step, Â(s_prev, a_prev) (B, 2)."""
+    if actions_prev is None:
+        raise ValueError("actor_rule = 'expected' needs actions_prev, the actions taken in s_prev")
+    x = action_model_inputs(features_prev, actions_prev)
+    x_sq = x.square().sum((-2, -1))
+    x_ema = _ema(cfg, state.action_sq_ema, x_sq, state.n_updates)
+    fit = (x * state.action_model).sum((-2, -1))
+    alpha_q = cfg.action_model_step / torch.maximum(x_ema, x_sq)
+    model = state.action_model + (alpha_q * (target - fit))[:, None, None] * x
+    return model, x_ema, fit[:, None].expand(-1, N_AXES)
 
 
 def _kept(keep: Tensor, every: bool, updated: Tensor, old: Tensor) -> Tensor:
     """``updated`` for the trials in ``keep`` (B,), ``old`` for the others; without a copy when ``every`` trial is
     kept (the usual step: no torch.where pass over the (B, 2, n_params) tensors)."""
     return updated if every else torch.where(keep.view(-1, *([1] * (old.dim() - 1))), updated, old)
+
+
+def action_model_inputs(features: Tensor, actions: Tensor) -> Tensor:
+    """The advantage model's inputs x_k(s, a_k) = [a_k f(s); onehot(a_k)] per axis, so that Â_k = x_kᵀ[u_k; c_k].
+
+    Args:
+        features: (B, n_features) f(s); actions: (B, 2) int64 action indices.
+
+    Returns:
+        (B, 2, n_features + 11).
+    """
+    acceleration = torch.tensor(ACTIONS_DEG, dtype=features.dtype, device=features.device)[actions]
+    onehot = torch.nn.functional.one_hot(actions, N_ACTIONS).to(features.dtype)
+    return torch.cat([acceleration[..., None] * features[:, None, :], onehot], dim=-1)
+
+
+def action_advantages(state: NacState, features: Tensor) -> Tensor:
+    """Â_k(s, a) = c_k[a] + a·(u_kᵀ f(s)) for every action a of each axis. features: (B, n_features) -> (B, 2, 11).
+
+    Linear in the acceleration a for a given state because a changes the next retinal slip by −a (Eq. 1); the
+    per-action offsets c_k carry what the state does not (e.g. the cost of a large acceleration)."""
+    n_features = features.shape[-1]
+    slope = (state.action_model[..., :n_features] * features[:, None, :]).sum(-1)  # (B, 2)
+    accelerations = torch.tensor(ACTIONS_DEG, dtype=features.dtype, device=features.device)
+    return state.action_model[..., n_features:] + slope[..., None] * accelerations
+
+
+def expected_advantage_logits(cfg: NacConfig, state: NacState, probs: Tensor, features: Tensor) -> Tensor:
+    """The logit gradient of Σ_a π_k(a|s) Â_k(s, a), plus β × that of the entropy: dz (B, 2, 11) for
+    :func:`pursuit.control.policy.backprop_logits`, so that the expected rule's actor step and its entropy step are
+    one back-propagation. ∂/∂z_i Σ_a π_a Â_a = π_i (Â_i − Σ_a π_a Â_a) / τ (the all-actions policy gradient: every
+    action's estimated advantage, not only the sampled one's noisy TD error).
+
+    Args:
+        probs: (B, 2, 11) θ's own policy at s; features: (B, n_features) f(s).
+    """
+    advantages = action_advantages(state, features)
+    dz = probs * (advantages - (probs * advantages).sum(-1, keepdim=True))
+    if cfg.entropy_bonus > 0:
+        log_p = probs.clamp_min(1e-12).log()
+        entropy_dz = -probs * (log_p + -(probs * log_p).sum(-1, keepdim=True))
+        dz = dz + entropy_bonus_now(cfg, state)[:, None, None] * entropy_dz
+    return dz / cfg.actor.temperature
 
 
 def evaluated_theta(cfg: NacConfig, state: NacState) -> Tensor:
@@ -226,8 +334,14 @@ def entropy_step(cfg: NacConfig, state: NacState, entropy_grad: Tensor, allowed:
     Args:
         entropy_grad: (B, 2, n_params) from :func:`pursuit.control.policy.entropy_gradient` at the current state.
     """
+    bonus = entropy_bonus_now(cfg, state)
+    scale = actor_step_now(cfg, state.n_updates).to(bonus.dtype) * bonus * allowed.to(state.theta.dtype)
+    return replace(state, theta=state.theta + scale[:, None, None] * entropy_grad)
+
+
+def entropy_bonus_now(cfg: NacConfig, state: NacState) -> Tensor:
+    """β after the state's actor updates (B,): constant, or halving every ``entropy_half_life`` updates."""
     bonus = torch.full_like(state.average_reward, cfg.entropy_bonus)
     if cfg.entropy_half_life > 0:
         bonus = bonus * torch.exp2(-state.n_updates.to(bonus.dtype) / cfg.entropy_half_life)
-    scale = actor_step_now(cfg, state.n_updates).to(bonus.dtype) * bonus * allowed.to(state.theta.dtype)
-    return replace(state, theta=state.theta + scale[:, None, None] * entropy_grad)
+    return bonus

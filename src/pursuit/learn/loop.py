@@ -22,7 +22,7 @@ from pursuit.config import ConfigError, Validated, param
 from pursuit.control.blind import actor_learning
 from pursuit.control.dark import distil_step, distillation_kl, teacher_and_dark_forward
 from pursuit.control.nac import NacConfig, NacState, init_nac, nac_update
-from pursuit.control.policy import actor_forward, entropy, sample_actions
+from pursuit.control.policy import N_AXES, actor_forward, entropy, sample_actions
 from pursuit.encoder import features as feat
 from pursuit.encoder import stage2 as s2
 from pursuit.encoder.pathway import (
@@ -103,6 +103,7 @@ class LearnerState:
     proprio_norm: feat.NormState  # per trial: mean (B, 16)
     features_prev: Tensor  # (B, 528) f(s) of the previous step
     psi_prev: Tensor  # (B, 2, n_params) ψ of the previous action
+    actions_prev: Tensor  # (B, 2) int64 the previous action (the expected rule's advantage model learns from it)
     has_prev: Tensor  # (B,) bool: the previous step chose an action the NAC may learn from
     policy_gens: tuple[torch.Generator, ...]  # one per trial
 
@@ -146,6 +147,7 @@ def init_learner(cfg: LearnerConfig, seed: int | list[int]) -> LearnerState:
         proprio_norm=feat.init_norm(cfg.controller.actor.n_proprio, n_trials=1),
         features_prev=torch.zeros(1, n_features),
         psi_prev=torch.zeros_like(nac.theta),
+        actions_prev=torch.full((1, N_AXES), NO_OP, dtype=torch.int64),
         has_prev=torch.zeros(1, dtype=torch.bool),
         policy_gens=(torch_stream(seed, "policy.sample"),),
     )
@@ -167,6 +169,7 @@ def stack_learners(states: list[LearnerState]) -> LearnerState:
         proprio_norm=_cat_rows([st.proprio_norm for st in states]),
         features_prev=torch.cat([st.features_prev for st in states]),
         psi_prev=torch.cat([st.psi_prev for st in states]),
+        actions_prev=torch.cat([st.actions_prev for st in states]),
         has_prev=torch.cat([st.has_prev for st in states]),
         policy_gens=tuple(g for st in states for g in st.policy_gens),
     )
@@ -181,7 +184,8 @@ def select_learner(st: LearnerState, index: int) -> LearnerState:
     return LearnerState(
         encoder=select_trial(st.encoder, index), nac=row(st.nac), visual_norm=row(st.visual_norm),
         proprio_norm=row(st.proprio_norm), features_prev=st.features_prev[index:index + 1].clone(),
-        psi_prev=st.psi_prev[index:index + 1].clone(), has_prev=st.has_prev[index:index + 1].clone(),
+        psi_prev=st.psi_prev[index:index + 1].clone(), actions_prev=st.actions_prev[index:index + 1].clone(),
+        has_prev=st.has_prev[index:index + 1].clone(),
         policy_gens=(st.policy_gens[index],),
     )
 
@@ -245,7 +249,8 @@ def learner_decide(
     nac, diag = st.nac, {"td_error": torch.zeros(len(reset), device=dev)}
     allowed = st.has_prev & enc.valid
     if learn and bool(allowed.any()):
-        nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed)
+        nac, diag = nac_update(cfg.controller, nac, st.features_prev, st.psi_prev, enc.reward, features, allowed,
+                                st.actions_prev)
     actor_phi_v, blind = _actor_visual_input(cfg, st, phi_v, learn and act)
     dark = cfg.controller.dark_policy_step > 0  # a policy for the dark of its own (control/dark.py)
     dark_acts = (blind & cfg.controller.dark_policy_drives_blind) | visual_off if dark else torch.zeros_like(blind)
@@ -274,10 +279,11 @@ def learner_decide(
     def finish() -> LearnerState:
         new_nac, psi = nac, st.psi_prev
         if act and learn:
-            psi, new_nac = actor_learning(cfg.controller, nac, fwd, own_fwd, actions.to(dev), blind, dark_acts, enc.valid)
+            psi, new_nac = actor_learning(cfg.controller, nac, fwd, own_fwd, actions.to(dev), blind, dark_acts,
+                                          enc.valid, features)
             if dark:
                 new_nac = distil_step(cfg.controller, new_nac, dark_fwd, teacher, enc.valid)
-        return LearnerState(learn_encoder(), new_nac, visual_norm, proprio_norm, features, psi,
+        return LearnerState(learn_encoder(), new_nac, visual_norm, proprio_norm, features, psi, actions.to(dev),
                             torch.full_like(st.has_prev, act), st.policy_gens)
 
     return decision, finish
