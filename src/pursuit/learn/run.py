@@ -73,7 +73,8 @@ def load_learner_state(d: dict) -> LearnerState:
         visual_norm=feat.NormState(**d["visual_norm"]),
         proprio_norm=feat.NormState(**d["proprio_norm"]),
         features_prev=d["features_prev"],
-        psi_prev=d["psi_prev"],  # a checkpoint from before the expected rule: its NAC never reads actions_prev
+        psi_prev=d["psi_prev"],
+        # a checkpoint from before the expected rule has none, and its NAC never reads it
         actions_prev=d.get("actions_prev", torch.full((len(d["has_prev"]), 2), NO_OP, dtype=torch.int64)),
         has_prev=d["has_prev"],
         policy_gens=tuple(_generator(g) for g in d["policy_gen"]),
