@@ -12,7 +12,6 @@ from pursuit.control.nac import (
     action_model_inputs,
     expected_advantage_logits,
     init_nac,
-    load_nac_state,
     nac_update,
 )
 from pursuit.control.policy import ActorConfig, actor_forward, backprop_logits, entropy_gradient, log_prob_gradient, sample_actions
@@ -118,11 +117,3 @@ def test_the_expected_rule_learns_a_state_dependent_optimum():
         exact += int((probs.argmax(-1) == best).sum())
     assert exact >= 6, exact  # of 8 (2 trials x 2 axes x 2 states): seed 0 gives 7, one neighbour 0.04 worse
 
-
-def test_a_state_from_before_the_expected_rule_loads_with_its_model_at_zero():
-    cfg = NacConfig(actor=SMALL)
-    st = init_nac(cfg, 2, torch.Generator().manual_seed(0))
-    old = {k: v for k, v in vars(st).items() if k not in ("action_model", "action_sq_ema")}
-    loaded = load_nac_state(old)
-    assert loaded.action_model.shape == (2, 2, 10 + 11) and not loaded.action_model.any()
-    assert torch.equal(loaded.theta, st.theta)

@@ -36,11 +36,13 @@ def test_errors_name_the_problem(tmp_path):
 
 def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the_same_learner(tmp_path):
     """learn/migrate.py: the old layouts (one step counter for all scales, one reset flag per env, statistics and
-    policy stream without a trial axis, no E[δ²], no moving average of θ, no dark policy, no stage-2 lift) are brought to version 5 on reading;
+    policy stream without a trial axis, no E[δ²], no moving average of θ, no dark policy, no stage-2 lift, no advantage model or previous action) are
+    brought to version 6 on reading;
     nothing else changes."""
     from pursuit.learn.checkpoint import FORMAT
     from pursuit.learn.loop import init_learner, learner_step
     from pursuit.learn.run import learner_state_dict, load_learner_state
+    from pursuit.world.eye import NO_OP
 
     from .test_train_evaluate import short_config
 
@@ -50,8 +52,9 @@ def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the
     for _ in range(3):  # counters and statistics past their initial values
         _, st = learner_step(lcfg, st, windows, torch.randn(1, 16, generator=st.policy_gens[0]), torch.tensor([False]))
     new = learner_state_dict(st)
-    old = {**new, "nac": {k: v for k, v in new["nac"].items() if k not in ("td_sq_ema", "theta_average", "dark_theta")},
-           "policy_gen": new["policy_gen"][0]}
+    added = ("td_sq_ema", "theta_average", "dark_theta", "action_model", "action_sq_ema")
+    old = {**{k: v for k, v in new.items() if k != "actions_prev"}, "policy_gen": new["policy_gen"][0],
+           "nac": {k: v for k, v in new["nac"].items() if k not in added}}
     for name in ("visual_norm", "proprio_norm"):
         old[name] = {**new[name], "mean": new[name]["mean"][0], "var": new[name]["var"][0], "count": new[name]["count"][0]}
     enc = dict(new["encoder"])
@@ -63,13 +66,15 @@ def test_a_version_1_checkpoint_in_the_layout_before_the_trial_axis_loads_as_the
     torch.save({"format": FORMAT, "version": 1, "kind": "evaluation", "architecture": "predictive", "learner": old}, path)
 
     data = load_checkpoint(path, kind="evaluation")
-    assert data["version"] == 5
+    assert data["version"] == 6
     loaded = learner_state_dict(load_learner_state(data["learner"]))
     assert not loaded["nac"]["td_sq_ema"].any()  # E[δ²] starts at 0, as in a new run
     assert torch.equal(loaded["nac"]["theta_average"], loaded["nac"]["theta"])  # the average starts at θ
     assert torch.equal(loaded["nac"]["dark_theta"], loaded["nac"]["theta"])  # so does the dark policy
-    for name in ("td_sq_ema", "theta_average", "dark_theta"):
+    assert not loaded["nac"]["action_model"].any() and bool((loaded["actions_prev"] == NO_OP).all())
+    for name in added:
         loaded["nac"][name] = new["nac"][name]
+    loaded["actions_prev"] = new["actions_prev"]
 
     def flat(d, prefix=""):
         for k, v in d.items():
@@ -88,7 +93,7 @@ def test_a_checkpoint_of_a_newer_format_is_refused_naming_the_versions(tmp_path)
 
     path = tmp_path / "v9.pt"
     torch.save({"format": FORMAT, "version": 9, "kind": "resume"}, path)
-    with pytest.raises(CheckpointError, match="format version 9; this pursuit reads versions 1 to 5"):
+    with pytest.raises(CheckpointError, match="format version 9; this pursuit reads versions 1 to 6"):
         load_checkpoint(path, kind="resume")
 
 
@@ -109,7 +114,7 @@ def test_an_older_checkpoint_gets_the_fields_added_since_at_theta(tmp_path, vers
     torch.save({"format": FORMAT, "version": version, "kind": "resume", "architecture": "predictive",
                 "learner": old}, path)
     data = load_checkpoint(path, kind="resume")
-    assert data["version"] == 5
+    assert data["version"] == 6
     for name, value in data["learner"]["nac"].items():
         assert torch.equal(value, new["nac"]["theta"] if name in added else new["nac"][name]), name
 
@@ -129,5 +134,28 @@ def test_a_version_4_checkpoint_gets_the_empty_stage2_lift_of_the_full_input(tmp
     path = tmp_path / "v4.pt"
     torch.save({"format": FORMAT, "version": 4, "kind": "resume", "architecture": "predictive", "learner": old}, path)
     data = load_checkpoint(path, kind="resume")
-    assert data["version"] == 5 and data["learner"]["encoder"]["stage2"]["lift"].numel() == 0
+    assert data["version"] == 6 and data["learner"]["encoder"]["stage2"]["lift"].numel() == 0
     assert load_learner_state(data["learner"]).encoder.stage2.lift.numel() == 0
+
+
+def test_a_version_5_checkpoint_gets_the_expected_rules_model_at_zero_and_the_no_op_as_its_previous_action(tmp_path):
+    """Version 6 added the expected rule's advantage model and the previous action; a version-5 file loads with the
+    model at zero and the no-op, as a new run starts, and is otherwise unchanged."""
+    from pursuit.learn.checkpoint import FORMAT
+    from pursuit.learn.loop import init_learner
+    from pursuit.learn.run import learner_state_dict, load_learner_state
+    from pursuit.world.eye import NO_OP
+
+    from .test_train_evaluate import short_config
+
+    new = learner_state_dict(init_learner(short_config().learner, 0))
+    nac = {k: v for k, v in new["nac"].items() if k not in ("action_model", "action_sq_ema")}
+    old = {**{k: v for k, v in new.items() if k != "actions_prev"}, "nac": nac}
+    path = tmp_path / "v5.pt"
+    torch.save({"format": FORMAT, "version": 5, "kind": "resume", "architecture": "predictive", "learner": old}, path)
+    data = load_checkpoint(path, kind="resume")
+    assert data["version"] == 6
+    loaded = load_learner_state(data["learner"])
+    assert loaded.nac.action_model.shape == new["nac"]["action_model"].shape and not loaded.nac.action_model.any()
+    assert bool((loaded.actions_prev == NO_OP).all()) and loaded.actions_prev.shape == (1, 2)
+    assert torch.equal(loaded.nac.theta, new["nac"]["theta"])

@@ -136,16 +136,6 @@ def init_nac(cfg: NacConfig, n_trials: int, gen: torch.Generator, device="cpu") 
     )
 
 
-def load_nac_state(d: dict[str, Tensor]) -> NacState:
-    """A :class:`NacState` from its checkpointed fields; a checkpoint written before the expected rule existed
-    gets its advantage model at zero (the other rules never read it)."""
-    if "action_model" not in d:
-        n_trials, n_features = d["critic"].shape[0], d["critic"].shape[1] - 1
-        d = {**d, "action_model": torch.zeros(n_trials, N_AXES, n_features + N_ACTIONS, device=d["critic"].device),
-             "action_sq_ema": torch.zeros(n_trials, device=d["critic"].device)}
-    return NacState(**d)
-
-
 def actor_step_now(cfg: NacConfig, n_updates: Tensor) -> Tensor:
     """α_p after ``n_updates`` (B,) actor updates: constant, or halving every ``actor_step_half_life`` updates once
     ``actor_step_anneal_start`` have been made (docs/controller.md, "An annealed actor step, an averaged actor").

@@ -10,10 +10,10 @@ from typing import Any
 
 import torch
 
-from pursuit.learn.migrate import migrate_v1, migrate_v2, migrate_v3, migrate_v4
+from pursuit.learn.migrate import migrate_v1, migrate_v2, migrate_v3, migrate_v4, migrate_v5
 
 FORMAT = "pursuit-checkpoint"
-FORMAT_VERSION = 5  # version 1 to 4 files are migrated on reading (learn/migrate.py)
+FORMAT_VERSION = 6  # version 1 to 5 files are migrated on reading (learn/migrate.py)
 
 
 class CheckpointError(RuntimeError):
@@ -72,6 +72,8 @@ def load_checkpoint(path: str | Path, kind: str, architecture: str | None = None
         data = migrate_v3(data)
     if data.get("version") == 4:
         data = migrate_v4(data)
+    if data.get("version") == 5:
+        data = migrate_v5(data)
     if data.get("version") != FORMAT_VERSION:
         raise CheckpointError(f"{path} has checkpoint format version {data.get('version')}; "
                               f"this pursuit reads versions 1 to {FORMAT_VERSION}")

@@ -1,4 +1,8 @@
-"""Learn layer, checkpoint migration: older checkpoints' learners brought to today's layout (version 5), in one place.
+"""Learn layer, checkpoint migration: older checkpoints' learners brought to today's layout (version 6), in one place.
+
+Version 6 adds the expected rule's advantage model (``NacState.action_model``, ``action_sq_ema``, control/nac.py)
+and the previous action (``LearnerState.actions_prev``); :func:`migrate_v5` starts the model at zero, as in a new
+run, and the previous action at the no-op (the other rules never read either).
 
 Version 5 adds the stage-2 lift of the PCA-reduced input (``Stage2State.lift``, encoder/stage2.py); :func:`migrate_v4`
 gives older files the empty lift of the full input, which is what they were trained with.
@@ -13,7 +17,7 @@ at the checkpoint's θ, so an older run resumed or branched with ``actor_average
 Version 1 was written while the learner's layout still changed: files from before the trial axis hold one step
 counter for all scales, one stage-2 reset flag per env, normaliser statistics and a policy stream without a trial
 axis; files from before ``td_normalise`` lack E[δ²]. Version-1 files written later already have the version-2
-layout, and this leaves them as they are. Version 1 is brought to 2, then 2 to 3, 3 to 4 and 4 to 5, and version 5 is
+layout, and this leaves them as they are. Version 1 is brought to 2, then 2 to 3, and so on up to 6, and version 6 is
 required of every file after that, so the learner's loaders (:func:`pursuit.learn.run.load_learner_state`,
 :func:`pursuit.encoder.pathway.load_state`) hold no special cases. (:func:`pursuit.encoder.gassom.load_state` still
 fills in what a shipped stage-1 bases file leaves out, a per-scale step counter and the transition statistics: that
@@ -26,6 +30,23 @@ from typing import Any
 
 import torch
 from torch import Tensor
+
+from pursuit.world.eye import N_ACTIONS, NO_OP
+
+
+def migrate_v5(data: dict[str, Any]) -> dict[str, Any]:
+    """A version-5 checkpoint as version 6: the expected rule's advantage model at zero, the previous action the
+    no-op."""
+    out = {**data, "version": 6}
+    if "learner" in data:
+        learner, nac = data["learner"], data["learner"]["nac"]
+        n_trials, n_features = nac["critic"].shape[0], nac["critic"].shape[1] - 1
+        added = {"action_model": torch.zeros(n_trials, 2, n_features + N_ACTIONS, dtype=nac["critic"].dtype),
+                 "action_sq_ema": torch.zeros_like(nac["average_reward"])}
+        # a file that has them already (written by the commits that added them, before the version was raised) keeps them
+        out["learner"] = {"actions_prev": torch.full((n_trials, 2), NO_OP, dtype=torch.int64), **learner,
+                          "nac": {**added, **nac}}
+    return out
 
 
 def migrate_v4(data: dict[str, Any]) -> dict[str, Any]:

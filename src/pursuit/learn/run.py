@@ -18,14 +18,13 @@ import torch
 
 from pursuit import __version__
 from pursuit.config import ConfigError, differing_keys, from_dict, load_toml, save_toml, to_dict
-from pursuit.control.nac import NacState, load_nac_state
+from pursuit.control.nac import NacState
 from pursuit.encoder import features as feat
 from pursuit.encoder import pathway
 from pursuit.learn.checkpoint import CheckpointError, UnreadableCheckpoint, load_checkpoint, save_checkpoint
 from pursuit.learn.loop import LearnerState, init_learner
 from pursuit.learn.run_config import RunConfig
 from pursuit.rng import derived_seed
-from pursuit.world.eye import NO_OP
 from pursuit.world.scene import World
 
 log = logging.getLogger(__name__)
@@ -69,13 +68,12 @@ def _generator(state: torch.Tensor) -> torch.Generator:
 def load_learner_state(d: dict) -> LearnerState:
     return LearnerState(
         encoder=pathway.load_state(d["encoder"]),
-        nac=load_nac_state(d["nac"]),
+        nac=NacState(**d["nac"]),
         visual_norm=feat.NormState(**d["visual_norm"]),
         proprio_norm=feat.NormState(**d["proprio_norm"]),
         features_prev=d["features_prev"],
         psi_prev=d["psi_prev"],
-        # a checkpoint from before the expected rule has none, and its NAC never reads it
-        actions_prev=d.get("actions_prev", torch.full((len(d["has_prev"]), 2), NO_OP, dtype=torch.int64)),
+        actions_prev=d["actions_prev"],
         has_prev=d["has_prev"],
         policy_gens=tuple(_generator(g) for g in d["policy_gen"]),
     )
