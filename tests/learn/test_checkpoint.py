@@ -159,3 +159,26 @@ def test_a_version_5_checkpoint_gets_the_expected_rules_model_at_zero_and_the_no
     assert loaded.nac.action_model.shape == new["nac"]["action_model"].shape and not loaded.nac.action_model.any()
     assert bool((loaded.actions_prev == NO_OP).all()) and loaded.actions_prev.shape == (1, 2)
     assert torch.equal(loaded.nac.theta, new["nac"]["theta"])
+
+
+def test_a_stop_signal_inside_the_write_stays_an_interrupt_and_leaves_the_old_file(tmp_path, monkeypatch):
+    """A second Ctrl-C raised inside torch.save makes its zip writer fail on closing (RuntimeError "unexpected pos");
+    the caller still sees the KeyboardInterrupt (the command's exit status 130), no temporary file is left and the
+    previous checkpoint is untouched."""
+    import pursuit.learn.checkpoint as checkpoint
+
+    path = tmp_path / "resume.pt"
+    save_checkpoint(path, {"x": torch.ones(2)}, kind="resume", architecture="predictive")
+
+    def interrupted_save(data, fh):
+        try:
+            raise KeyboardInterrupt("second stop signal (SIGINT)")
+        finally:
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos")
+
+    monkeypatch.setattr(checkpoint.torch, "save", interrupted_save)
+    with pytest.raises(KeyboardInterrupt, match="second stop signal"):
+        save_checkpoint(path, {"x": torch.zeros(2)}, kind="resume", architecture="predictive")
+    monkeypatch.undo()
+    assert [p.name for p in tmp_path.iterdir()] == ["resume.pt"]
+    assert torch.equal(load_checkpoint(path, kind="resume")["x"], torch.ones(2))

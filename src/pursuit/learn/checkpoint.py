@@ -41,8 +41,12 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any], kind: str, archit
         if keep_previous is not None and path.exists():
             os.replace(path, keep_previous)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(err.__context__, KeyboardInterrupt) and not isinstance(err, KeyboardInterrupt):
+            # a second Ctrl-C inside torch.save: its zip writer then fails on closing, and that error would hide the
+            # interrupt that the command answers with exit status 130 (the temporary file is gone either way)
+            raise err.__context__ from None
         raise
 
 
