@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
-from pursuit.control.policy import N_AXES, ActorConfig, init_actor
+from pursuit.control.policy import N_AXES, ActorConfig, entropy_logit_gradient, init_actor
 from pursuit.world.eye import ACTIONS_DEG, N_ACTIONS
 
 
@@ -217,7 +217,7 @@ def nac_update(
 class _RuleStep(NamedTuple):
     advantage: Tensor  # (B, 2, n_params) w after the step
     ascent: Tensor | float  # what θ climbs now, times α_p: w (natural), δψ (vanilla), nothing (expected)
-    psi_sq_ema: Tensor  # (B,) E‖ψ‖²
+    psi_sq_ema: Tensor  # (B,) E‖ψ‖² (unchanged by the expected rule, whose ψ is not stored)
     action_model: Tensor  # (B, 2, n_features + 11) the expected rule's advantage model after the step
     action_sq_ema: Tensor  # (B,)
     fit: Tensor  # (B,) the advantage fit of (s_prev, a_prev) before the step, against which δ's residual is logged
@@ -227,6 +227,9 @@ def _actor_rule_step(cfg: NacConfig, state: NacState, features_prev: Tensor, psi
                      actions_prev: Tensor | None, actor_delta: Tensor) -> _RuleStep:
     """The actor rule's part of :func:`nac_update`: the advantage fit (ψᵀw, or the expected rule's model) and what θ
     climbs at this update."""
+    if cfg.actor_rule == "expected":  # the model learns here; θ climbs it at the states it acts in (control/blind.py)
+        model, model_ema, model_fit = _fit_action_model(cfg, state, features_prev, actions_prev, actor_delta)
+        return _RuleStep(state.advantage, 0.0, state.psi_sq_ema, model, model_ema, model_fit[:, 0])
     psi_sq = (psi_prev**2).sum((-2, -1))
     psi_ema = _ema(cfg, state.psi_sq_ema, psi_sq, state.n_updates)
     fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
@@ -237,12 +240,9 @@ def _actor_rule_step(cfg: NacConfig, state: NacState, features_prev: Tensor, psi
         alpha_n = cfg.advantage_step / torch.maximum(psi_ema, psi_sq).clamp_min(1e-12)
         advantage = state.advantage + (alpha_n[:, None] * (actor_delta[:, None] - fit))[..., None] * psi_prev
         return _RuleStep(advantage, advantage, psi_ema, state.action_model, state.action_sq_ema, fit_logged)
-    if cfg.actor_rule == "vanilla":  # the stochastic policy gradient δ·ψ, with the TD error as the advantage estimate
-        return _RuleStep(state.advantage, actor_delta[:, None, None] * psi_prev, psi_ema, state.action_model,
-                         state.action_sq_ema, fit_logged)
-    # expected: the advantage model learns here; θ climbs it at the states it acts in (expected_advantage_logits)
-    model, model_ema, model_fit = _fit_action_model(cfg, state, features_prev, actions_prev, actor_delta)
-    return _RuleStep(state.advantage, 0.0, psi_ema, model, model_ema, model_fit[:, 0])
+    # vanilla: the stochastic policy gradient δ·ψ, with the TD error as the advantage estimate
+    return _RuleStep(state.advantage, actor_delta[:, None, None] * psi_prev, psi_ema, state.action_model,
+                     state.action_sq_ema, fit_logged)
 
 
 def _fit_action_model(cfg: NacConfig, state: NacState, features_prev: Tensor, actions_prev: Tensor | None,
@@ -305,9 +305,7 @@ def expected_advantage_logits(cfg: NacConfig, state: NacState, probs: Tensor, fe
     advantages = action_advantages(state, features)
     dz = probs * (advantages - (probs * advantages).sum(-1, keepdim=True))
     if cfg.entropy_bonus > 0:
-        log_p = probs.clamp_min(1e-12).log()
-        entropy_dz = -probs * (log_p + -(probs * log_p).sum(-1, keepdim=True))
-        dz = dz + entropy_bonus_now(cfg, state)[:, None, None] * entropy_dz
+        dz = dz + entropy_bonus_now(cfg, state)[:, None, None] * entropy_logit_gradient(probs)
     return dz / cfg.actor.temperature
 
 

@@ -158,9 +158,14 @@ def log_prob_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, action
 
 def entropy_gradient(cfg: ActorConfig, theta: Tensor, fwd: ActorForward) -> Tensor:
     """∇_θ H(π_k(· | s)) of each axis (B, 2, n_params): ∂H/∂z_i = −π_i (log π_i + H) / τ, back-propagated."""
-    log_p = fwd.probs.clamp_min(1e-12).log()
-    h = -(fwd.probs * log_p).sum(-1, keepdim=True)
-    return backprop_logits(cfg, theta, fwd, -fwd.probs * (log_p + h) / cfg.temperature)
+    return backprop_logits(cfg, theta, fwd, entropy_logit_gradient(fwd.probs) / cfg.temperature)
+
+
+def entropy_logit_gradient(probs: Tensor) -> Tensor:
+    """τ ∂H/∂z_i = −π_i (log π_i + H) of each axis's softmax: (B, 2, 11) -> (B, 2, 11)."""
+    log_p = probs.clamp_min(1e-12).log()
+    h = -(probs * log_p).sum(-1, keepdim=True)
+    return -probs * (log_p + h)
 
 
 def backprop_logits(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, dz: Tensor) -> Tensor:
