@@ -193,7 +193,7 @@ def _add_analysis_commands(sub) -> None:
                    "shared actor even where the run learnt a policy for the dark (learner.controller.dark_policy_step)")
     p.add_argument("--vision-reference", action="store_true", help="the references also fit the supervised actor "
                    "to the vision-only test's inputs (the arm read as parked): the limit of vision alone")
-    p.add_argument("--modes", default="sampled,greedy", help="action selection: sampled, greedy or both")
+    p.add_argument("--modes", default="sampled,greedy", help="action selection: sampled, greedy, or both (sampled,greedy)")
     p.add_argument("--conditions", default="vision_proprio,vision,proprio", help="test conditions to run")
     p.add_argument("--out-file", help="write the JSON here (default RUN/evaluation.json)")
     p.add_argument("--no-untrained", action="store_true", help="skip the untrained (iteration 0) reference")

@@ -199,9 +199,9 @@ def _evaluate(args, run: Path, cfg, checkpoints: dict, chosen: list[int], out_fi
     ecfg = EvalConfig(n_trajectories=args.trajectories, length_it=args.length, test_seed=args.test_seed,
                       sampling_draw=args.sampling_draw, online_actor=args.online_actor,
                       shared_actor_in_the_dark=args.shared_actor_in_the_dark, vision_reference=args.vision_reference)
-    modes = tuple(args.modes.split(","))
+    modes = ("sampled", "greedy") if args.modes == "both" else tuple(args.modes.split(","))
     if not set(modes) <= {"sampled", "greedy"}:
-        raise ConfigError(f"--modes takes sampled and/or greedy, got {args.modes!r}")
+        raise ConfigError(f"--modes takes sampled, greedy, sampled,greedy or both, got {args.modes!r}")
     conditions = tuple(args.conditions.split(","))
     if not set(conditions) <= set(CONDITIONS):
         raise ConfigError(f"--conditions takes {', '.join(CONDITIONS)}, got {args.conditions!r}")

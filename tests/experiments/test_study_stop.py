@@ -64,29 +64,42 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGKILL"])
-def test_a_stopped_study_leaves_no_process_behind_and_resumes_to_the_same_results(trained_smoke, tmp_path, sig,
-                                                                                 learner_diff, run_metrics):
-    out = tmp_path / "study"
+def _launch_and_stop(out: Path, sig: str, at_iteration: int) -> None:
+    """``pursuit reproduce`` in a child process, stopped by ``sig`` once a run's status reaches ``at_iteration``:
+    a signal that asks (Ctrl-C, SIGTERM) ends it with exit status 130 and a line that says how to continue, and no
+    worker outlives it, whatever the signal."""
     proc = subprocess.Popen([sys.executable, "-m", "pursuit.cli", "reproduce", "--out", str(out), "--scale", "smoke",
                              "--workers", "2", "--train-only", "--set", TWO_RUNS], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as at a terminal
     t0 = time.time()
-    while not any(read_status(d).get("iteration", 0) >= 10 for d in out.glob("runs/*")):
-        assert proc.poll() is None and time.time() - t0 < 300, "the study ended or stalled before training"
+    while not any(read_status(d).get("iteration", 0) >= at_iteration for d in out.glob("runs/*")):
+        assert proc.poll() is None and time.time() - t0 < 300, f"the study ended or stalled before {sig}"
         time.sleep(0.05)
     workers = _descendants(proc.pid)
     assert workers
     proc.send_signal(getattr(signal, sig))
     _, err = proc.communicate(timeout=400)
     if sig != "SIGKILL":
-        assert proc.returncode == 130, err
-        assert "continue with: pursuit reproduce --out" in err and "Traceback" not in err
+        assert proc.returncode == 130, (sig, err)
+        assert "continue with: pursuit reproduce --out" in err and "Traceback" not in err, (sig, err)
     deadline = time.time() + 60
     while any(_alive(p) for p in workers) and time.time() < deadline:
         time.sleep(0.2)
-    assert not [p for p in workers if _alive(p)], "a worker outlived the study"
+    assert not [p for p in workers if _alive(p)], f"a worker outlived the study ({sig})"
+    assert any(read_status(d).get("stage") == "train" for d in out.glob("runs/*")), f"{sig} landed after training"
+
+
+def test_a_study_stopped_three_times_leaves_no_process_behind_and_resumes_to_the_same_results(
+        trained_smoke, tmp_path, learner_diff, run_metrics):
+    """Ctrl-C, then SIGTERM on the resumed study, then kill -9 on the study resumed again, each while the workers
+    train (at increasing iterations, so that every launch resumes from what the stop before it saved); the study
+    run once more trains to the uninterrupted results. One study for the three signals: each stop-and-resume is a
+    start from the state the previous one left, which is what a user who stops twice does, at a third of the cost
+    of three studies from 0 (docs/speed.md, "The suite")."""
+    out = tmp_path / "study"
+    for sig, at_iteration in (("SIGINT", 10), ("SIGTERM", 25), ("SIGKILL", 40)):
+        _launch_and_stop(out, sig, at_iteration)
     study = study_config("smoke", [TWO_RUNS])
     reproduce(out, study, backend="local", workers=2, train_only=True)
     for spec in grid(study):

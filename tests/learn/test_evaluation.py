@@ -217,6 +217,13 @@ def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):
     assert [w.render.hand_texture for w in worlds] == ["none", "dead_leaves"]
     assert main(args + ["--world-set", "seed=3"]) == 2
     assert "keys start with 'world.'" in capsys.readouterr().err
+    # --modes both is the two modes, as its help says; an unknown mode is refused by name
+    both = [*args[:8], "--modes", "both", "--conditions", "vision_proprio", "--out-file", str(tmp_path / "both.json")]
+    assert main(both) == 0
+    [tested] = json.loads((tmp_path / "both.json").read_text())["checkpoints"].values()
+    assert {"vision_proprio/sampled", "vision_proprio/greedy"} <= set(tested)
+    assert main([*args[:8], "--modes", "fast"]) == 2
+    assert "--modes takes sampled, greedy, sampled,greedy or both, got 'fast'" in capsys.readouterr().err
 
 
 def test_evaluations_test_the_average_of_theta_when_it_is_kept(tmp_path):
