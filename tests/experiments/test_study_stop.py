@@ -95,8 +95,8 @@ def test_a_study_stopped_three_times_leaves_no_process_behind_and_resumes_to_the
     """Ctrl-C, then SIGTERM on the resumed study, then kill -9 on the study resumed again, each while the workers
     train (at increasing iterations, so that every launch resumes from what the stop before it saved); the study
     run once more trains to the uninterrupted results. One study for the three signals: each stop-and-resume is a
-    start from the state the previous one left, which is what a user who stops twice does, at a third of the cost
-    of three studies from 0 (docs/speed.md, "The suite")."""
+    start from the state the previous one left, which is what a user who stops twice does, and it costs about three
+    quarters of three studies from 0 (docs/speed.md, "The study-stop test: one study stopped three times")."""
     out = tmp_path / "study"
     for sig, at_iteration in (("SIGINT", 10), ("SIGTERM", 25), ("SIGKILL", 40)):
         _launch_and_stop(out, sig, at_iteration)
