@@ -176,9 +176,10 @@ def test_evaluate_command(tmp_path, capsys):
                 "supervised_proprio/greedy", "distilled_proprio/sampled"):
         assert len(ck["40"][key]["per_trajectory"]) == 2 and np.isfinite(ck["40"][key]["mean"])
     # another draw of the sampled actions: the same trajectories, so greedy is unchanged and sampled is not
+    # (--modes both is the default's two modes, as its help says)
     assert main(["evaluate", str(run), "--trajectories", "2", "--length", "12", "--no-untrained", "--conditions",
                  "vision_proprio", "--sampling-draw", "1", "--shared-actor-in-the-dark", "--vision-reference",
-                 "--out-file", str(tmp_path / "draw1.json")]) == 0
+                 "--modes", "both", "--out-file", str(tmp_path / "draw1.json")]) == 0
     assert "feedback / feedforward pan" in capsys.readouterr().out  # the gain's split, printed beside the RMSE
     draw = json.loads((tmp_path / "draw1.json").read_text())
     assert draw["protocol"]["sampling_draw"] == 1 and out["protocol"]["sampling_draw"] == 0
@@ -190,6 +191,8 @@ def test_evaluate_command(tmp_path, capsys):
     assert again["still_eye"] == ck["40"]["still_eye"]
     assert again["vision_proprio/sampled"]["per_trajectory"] != ck["40"]["vision_proprio/sampled"]["per_trajectory"]
     assert ck["40"]["proprio_actor"] == "shared_eq10" and "proprio_actor" not in again  # who acted in the dark
+    assert main(["evaluate", str(run), "--modes", "fast"]) == 2  # an unknown mode is refused by name
+    assert "--modes takes sampled, greedy, sampled,greedy or both, got 'fast'" in capsys.readouterr().err
 
 
 def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):
@@ -217,13 +220,6 @@ def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):
     assert [w.render.hand_texture for w in worlds] == ["none", "dead_leaves"]
     assert main(args + ["--world-set", "seed=3"]) == 2
     assert "keys start with 'world.'" in capsys.readouterr().err
-    # --modes both is the two modes, as its help says; an unknown mode is refused by name
-    both = [*args[:8], "--modes", "both", "--conditions", "vision_proprio", "--out-file", str(tmp_path / "both.json")]
-    assert main(both) == 0
-    [tested] = json.loads((tmp_path / "both.json").read_text())["checkpoints"].values()
-    assert {"vision_proprio/sampled", "vision_proprio/greedy"} <= set(tested)
-    assert main([*args[:8], "--modes", "fast"]) == 2
-    assert "--modes takes sampled, greedy, sampled,greedy or both, got 'fast'" in capsys.readouterr().err
 
 
 def test_evaluations_test_the_average_of_theta_when_it_is_kept(tmp_path):
