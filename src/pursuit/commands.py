@@ -184,7 +184,9 @@ def cmd_evaluate(args) -> int:
         raise ConfigError(f"no checkpoint at iteration {missing[0]}; available: {sorted(checkpoints)}")
     cfg = resolve_config(str(run / "config.toml"), [])
     out_file = Path(args.out_file) if args.out_file else run / "evaluation.json"
-    with hold_run_folder(run, "evaluate") if out_file.resolve().parent == run.resolve() else nullcontext():
+    # only an out-file inside the run folder writes there; one elsewhere lets evaluations of a run go side by side
+    hint = ", or give --out-file outside the run folder"
+    with hold_run_folder(run, "evaluate", hint) if out_file.resolve().parent == run.resolve() else nullcontext():
         return _evaluate(args, run, cfg, checkpoints, chosen, out_file)
 
 

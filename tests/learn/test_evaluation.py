@@ -9,6 +9,7 @@ import torch
 import pursuit.learn.evaluate as ev
 from pursuit.cli import main
 from pursuit.learn.loop import init_learner, learner_step
+from pursuit.learn.run_folder import hold_run_folder
 from pursuit.learn.train import train
 
 from .test_train_evaluate import short_config
@@ -193,6 +194,12 @@ def test_evaluate_command(tmp_path, capsys):
     assert ck["40"]["proprio_actor"] == "shared_eq10" and "proprio_actor" not in again  # who acted in the dark
     assert main(["evaluate", str(run), "--modes", "fast"]) == 2  # an unknown mode is refused by name
     assert "--modes takes sampled, greedy, sampled,greedy or both, got 'fast'" in capsys.readouterr().err
+    with hold_run_folder(run, "train"):  # a busy folder is refused with the way round it
+        assert main(["evaluate", str(run), "--trajectories", "1", "--length", "4"]) == 2
+        err = capsys.readouterr().err
+        assert "in use by PID" in err and "or give --out-file outside the run folder" in err
+        assert main(["evaluate", str(run), "--trajectories", "1", "--length", "4", "--no-untrained", "--no-references",
+                     "--conditions", "vision_proprio", "--modes", "greedy", "--out-file", str(tmp_path / "beside.json")]) == 0
 
 
 def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):

@@ -22,12 +22,13 @@ class RunFolderBusy(RuntimeError):
 
 
 @contextmanager
-def hold_run_folder(run_dir: str | Path, purpose: str) -> Iterator[Path]:
+def hold_run_folder(run_dir: str | Path, purpose: str, hint: str = "") -> Iterator[Path]:
     """Hold the run folder's lock (creating the folder if needed) for the ``with`` block.
 
     Args:
         run_dir: the run folder.
         purpose: what the holder does (``"train"``, ``"evaluate"``), shown to a refused second writer.
+        hint: another way out for the refused caller, appended to the message.
 
     Raises:
         RunFolderBusy: another process holds it; the message names its PID and purpose.
@@ -45,7 +46,7 @@ def hold_run_folder(run_dir: str | Path, purpose: str) -> Iterator[Path]:
         handle.seek(0)
         holder = handle.read().strip() or "another process"
         handle.close()
-        raise RunFolderBusy(f"{run_dir} is in use by {holder}; wait for it to finish or stop it first") from None
+        raise RunFolderBusy(f"{run_dir} is in use by {holder}; wait for it to finish or stop it first{hint}") from None
     handle.seek(0)
     handle.truncate()
     handle.write(f"PID {os.getpid()} ({purpose})\n")
