@@ -40,3 +40,10 @@ def test_the_held_entropy_config_is_the_measured_runs_settings():
         "learner.encoder.stage2.pca_dim=256", "learner.controller.entropy_half_life=0",
         "learner.controller.entropy_bonus=0.02"])
     assert resolve_config(_shipped("held_entropy.toml"), []) == measured
+
+
+def test_the_one_step_critic_config_is_the_measured_runs_settings():
+    # docs/controller.md, "The critic's discount ξ = 0 on five seeds": runs/xi36/xi0* were trained with
+    # configs/held_entropy.toml and this --set
+    measured = resolve_config(_shipped("held_entropy.toml"), ["learner.controller.discount=0"])
+    assert resolve_config(_shipped("one_step_critic.toml"), []) == measured
