@@ -200,6 +200,7 @@ def test_evaluate_command(tmp_path, capsys):
         assert "in use by PID" in err and "or give --out-file outside the run folder" in err
         assert main(["evaluate", str(run), "--trajectories", "1", "--length", "4", "--no-untrained", "--no-references",
                      "--conditions", "vision_proprio", "--modes", "greedy", "--out-file", str(tmp_path / "beside.json")]) == 0
+        assert "vision_proprio/greedy" in json.loads((tmp_path / "beside.json").read_text())["checkpoints"]["40"]
 
 
 def test_evaluate_in_a_changed_world(tmp_path, capsys, monkeypatch):
