@@ -93,6 +93,7 @@ def run_bench(backends: list[str], n_steps: int, architectures: tuple[str, ...] 
         # the plain loop, then the world in its own process, rendering while the learner learns
         report["training"] = {name: _guard(partial(training_row, piped=piped), b, max(20, n_steps // 2))
                               for b in backends for name, piped in ((b, False), (f"{b}, world process", True))}
+        report["training_ops"] = {b: _guard(lambda b_, _: training_ops(b_, overrides), b, 0) for b in backends}
         _add_limits(report, overrides)
     if trials > 1:
         report["trials"] = {b: _guard(lambda b_, n_: bench_trials(b_, trials, n_, forms, device, overrides), b,
@@ -137,9 +138,42 @@ def _add_trial_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
                 mode["ratio_to_limit"] = mode["trial_iteration_ms"] / mode["limit_ms"]
 
 
+def training_ops(backend: str, overrides: tuple[str, ...] = (), first: int = 20, last: int = 29) -> dict:
+    """What one real training iteration dispatches (the loop of :func:`bench_loop`, one trial, recorded from after
+    iteration ``first`` to after ``last``, so that no window's end and its diagnostics fall inside): per iteration,
+    every GEMM shape with its count and this machine's best rate for it, ``gemm_limit_ms`` (their sum at those
+    rates), the other operators (``ops``, ``views``) and the bytes they pass, and ``floor_ms``: those operators at
+    this machine's least cost per operator plus their bytes at its in-cache bandwidth (:func:`op_floor_rates`), the
+    time no eager implementation with these operators can beat (docs/speed.md, "The training iteration's limit")."""
+    from collections import Counter
+
+    from pursuit.encoder.cost import OpRecorder, gemm_rate, op_floor_rates
+
+    recorder, n = OpRecorder(), last - first
+
+    def record(report) -> None:
+        if report.iteration == first:
+            recorder.__enter__()
+        elif report.iteration == last:
+            recorder.__exit__(None, None, None)
+
+    bench_loop(backend, [0], 30, overrides=overrides, callback=record)
+    floor = op_floor_rates()
+    counts = Counter(recorder.gemms)
+    gemms = [{"shape": [g.batch, g.m, g.k, g.n], "layout": g.layout, "per_iteration": c / n, "mflop": g.flops / 1e6,
+              "best_gflops": gemm_rate(g)["best"]} for g, c in counts.most_common()]
+    return {"gemms": gemms, "gemm_mflop": sum(g["mflop"] * g["per_iteration"] for g in gemms),
+            "gemm_limit_ms": sum(g["mflop"] * g["per_iteration"] / g["best_gflops"] for g in gemms),
+            "ops": recorder.n_ops / n, "views": recorder.n_views / n, "op_mbytes": recorder.bytes / n / 1e6, **floor,
+            "floor_ms": (recorder.n_ops * floor["op_us"] + recorder.n_views * floor["view_us"]) / n / 1e3
+            + recorder.bytes / n / floor["cache_gbps"] / 1e6}
+
+
 def _add_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
-    """The ratio of each training iteration to its limit: the predictive encoder's arithmetic at the measured
-    matmul rate plus the backend's render time."""
+    """The ratio of each training iteration to its limit: the GEMMs it dispatches, each at this machine's rate for
+    its shape (:func:`training_ops`), plus the backend's render time; and beside it, ``limit_single_rate_ms``, the
+    predictive encoder's counted arithmetic at the one encoder-shape rate plus the render (the limit before
+    2026-12-24), and the ratio to the limit plus the non-GEMM floor."""
     from pursuit.encoder.cost import encoder_flops
 
     gflops = report["machine"]["matmul_encoder_shape_gflops"]
@@ -148,8 +182,13 @@ def _add_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
         render = report.get("world", {}).get(row.get("backend"), {}).get("render_window_ms")
         if "iteration_ms" in row and render is not None:
             # a world in its own process renders on another core while the learner learns: off the critical path
-            row["limit_ms"] = arithmetic_ms + (0.0 if row["world_processes"] else render)
+            render = 0.0 if row["world_processes"] else render
+            ops = report.get("training_ops", {}).get(row["backend"], {})
+            row["limit_single_rate_ms"] = arithmetic_ms + render
+            row["limit_ms"] = ops["gemm_limit_ms"] + render if "gemm_limit_ms" in ops else row["limit_single_rate_ms"]
             row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
+            if "floor_ms" in ops:
+                row["ratio_to_limit_and_floor"] = row["iteration_ms"] / (row["limit_ms"] + ops["floor_ms"])
 
 
 def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str, overrides: tuple[str, ...],
@@ -161,10 +200,11 @@ def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str,
 
 def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, groups: int = 1,
                world_processes: bool = False, stage2_form: str = "full", device: str = "cpu",
-               overrides: tuple[str, ...] = ()) -> dict:
+               overrides: tuple[str, ...] = (), callback: Callable | None = None) -> dict:
     """Time the real training loop (:func:`pursuit.learn.train.train_trials`) for ``len(seeds)`` trials in this
     process, in a temporary folder, past the stage-2 warm-up and burn-in (stage-2 learning and the NAC included).
-    ``overrides`` (``KEY=VALUE``) change the run's settings, last (the tests time a tiny learner this way).
+    ``overrides`` (``KEY=VALUE``) change the run's settings, last (the tests time a tiny learner this way);
+    ``callback`` is the loop's (:func:`pursuit.learn.train.train_trials`).
 
     Returns medians over 10-iteration windows (the first two skipped): ``iteration_ms`` (wall time of one
     iteration of all trials), ``trial_iteration_ms`` (÷ trials), and this process's ``learner_ms`` and
@@ -195,7 +235,8 @@ def bench_loop(backend: str, seeds: list[int], n_steps: int, threads: int = 1, g
         level, torch_threads = run_log.level, torch.get_num_threads()
         run_log.setLevel(logging.WARNING)  # the loop's per-window progress lines are noise here
         try:
-            train_trials(dirs, cfgs, progress=False, groups=groups, world_processes=world_processes)
+            train_trials(dirs, cfgs, progress=False, groups=groups, world_processes=world_processes,
+                         callback=callback)
         finally:  # the loop sets train.threads; leave the caller's setting as it was
             run_log.setLevel(level)
             torch.set_num_threads(torch_threads)
@@ -286,12 +327,14 @@ def format_report(report: dict) -> str:
         sd = report["babbling_target_velocity_sd_deg"]
         lines.append(f"babbling target eye velocity SD: pan {sd['pan']:.3f}, tilt {sd['tilt']:.3f} deg/sample "
                      f"(paper {sd['paper_pan']}, {sd['paper_tilt']})")
-    for section in ("world", "encoder", "training", "trials"):
+    for section in ("world", "encoder", "training", "training_ops", "trials"):
         for name, row in report.get(section, {}).items():
             if "error" in row:
                 lines.append(f"{section} {name}: unavailable ({row['error']})")
             elif section == "trials":
                 lines += format_trials(name, row)
+            elif section == "training_ops":
+                lines += _format_training_ops(name, row)
             else:
                 values = ", ".join(f"{k} {v:.2f}" for k, v in row.items() if isinstance(v, float))
                 lines.append(f"{section} {name}: {values}")
@@ -307,6 +350,17 @@ def _format_gemm_limits(limits: dict) -> list[str]:
     shapes = {(*g["shape"], g["layout"]): g for row in limits.values() for g in row["gemms"]}
     lines += [f"    GEMM {'x'.join(map(str, shape[:4]))} {shape[4]} (batch x m x k x n, layout): {g['mflop']:.2f} "
               f"MFLOP, best {g['best_gflops']:.1f}, median {g['median_gflops']:.1f} GFLOP/s" for shape, g in shapes.items()]
+    return lines
+
+
+def _format_training_ops(backend: str, row: dict) -> list[str]:
+    """What one training iteration dispatches: its GEMM limit, its non-GEMM floor, then each GEMM shape."""
+    lines = [f"training {backend}, per iteration: GEMMs {row['gemm_mflop']:.1f} MFLOP, limit {row['gemm_limit_ms']:.2f} "
+             f"ms at each shape's best rate; {row['ops']:.0f} other operators ({row['op_mbytes']:.1f} MB) and "
+             f"{row['views']:.0f} views, floor {row['floor_ms']:.2f} ms (at {row['op_us']:.2f} us per operator, "
+             f"{row['view_us']:.2f} per view, {row['cache_gbps']:.0f} GB/s in cache)"]
+    lines += [f"    GEMM {'x'.join(map(str, g['shape']))} {g['layout']} x{g['per_iteration']:.2f}: {g['mflop']:.2f} MFLOP, "
+              f"best {g['best_gflops']:.1f} GFLOP/s" for g in row["gemms"]]
     return lines
 
 

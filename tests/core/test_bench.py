@@ -74,3 +74,40 @@ def test_the_training_limit_follows_the_settings_the_bench_is_given():
     assert encoder_flops(EncoderConfig(stage2=Stage2Config(pca_dim=1024))) == full
     assert math.isclose(limit(), full / 1e8 + 2.0)  # FLOP at 100 GFLOP/s, in ms, plus the render
     assert limit("learner.encoder.stage2.pca_dim=256") < limit("learner.encoder.stage2.pca_dim=512") < limit()
+
+
+def test_the_op_recorder_counts_gemms_views_and_the_bytes_of_the_other_operators():
+    import torch
+
+    from pursuit.encoder.cost import OpRecorder
+
+    x = torch.randn(100, 100)  # 40 kB
+    recorder = OpRecorder()
+    with recorder:
+        y = (x @ x).t().contiguous() + 1  # a GEMM, a view, a copy (reads and writes 40 kB), an add (the same)
+        y.add_(x)  # reads y and x, writes y
+    assert [(g.batch, g.m, g.k, g.n) for g in recorder.gemms] == [(1, 100, 100, 100)]
+    assert recorder.n_views == 1 and recorder.n_ops == 3
+    assert recorder.bytes == (2 + 2 + 3) * 40_000
+
+
+def test_training_ops_record_whole_iterations_and_set_the_training_limit():
+    """The recording spans whole iterations and no window's end (every GEMM shape runs a whole number of times
+    per iteration), and the training row's limit is the recorded GEMMs' limit plus the render."""
+    from pursuit.bench import _add_limits, training_ops
+    from pursuit.experiments.study import TINY_LEARNER
+
+    ops = training_ops("pybullet", TINY_LEARNER)
+    assert ops["gemms"] and all(g["per_iteration"] == round(g["per_iteration"]) for g in ops["gemms"])
+    assert math.isclose(ops["gemm_limit_ms"], sum(g["mflop"] * g["per_iteration"] / g["best_gflops"]
+                                                  for g in ops["gemms"]))
+    assert ops["ops"] > 0 and ops["views"] > 0 and ops["op_mbytes"] > 0
+    expected_floor = (ops["ops"] * ops["op_us"] + ops["views"] * ops["view_us"]) / 1e3 + ops["op_mbytes"] / ops["cache_gbps"]
+    assert math.isclose(ops["floor_ms"], expected_floor)
+    report = {"machine": {"matmul_encoder_shape_gflops": 100.0}, "world": {"pybullet": {"render_window_ms": 2.0}},
+              "training": {"pybullet": {"backend": "pybullet", "world_processes": False, "iteration_ms": 30.0}},
+              "training_ops": {"pybullet": ops}}
+    _add_limits(report, TINY_LEARNER)
+    row = report["training"]["pybullet"]
+    assert math.isclose(row["limit_ms"], ops["gemm_limit_ms"] + 2.0)
+    assert math.isclose(row["ratio_to_limit_and_floor"], 30.0 / (row["limit_ms"] + ops["floor_ms"]))

@@ -17,6 +17,7 @@ from typing import Any, Callable, NamedTuple
 import torch
 from torch import Tensor
 from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils._pytree import tree_leaves
 
 from pursuit.encoder import features as feat
 from pursuit.encoder import gassom as gs
@@ -115,6 +116,48 @@ class _GemmRecorder(TorchDispatchMode):
             batch = a.shape[0] if a.dim() == 3 else 1
             self.gemms.append(Gemm(batch, a.shape[-2], a.shape[-1], b.shape[-1], a.stride(), b.stride()))
         return func(*args, **(kwargs or {}))
+
+
+class OpRecorder(_GemmRecorder):
+    """Records every matrix product as :class:`_GemmRecorder` does, and counts every other operator dispatched:
+    ``n_views`` metadata-only ones (views, which move no data) and ``n_ops`` others with ``bytes``, the sum of the
+    sizes of their tensor arguments and results (what they read and write, each tensor as often as it is passed)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.n_views = self.n_ops = self.bytes = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        out = super().__torch_dispatch__(func, types, args, kwargs)
+        if func.is_view or func is torch.ops.aten._unsafe_view.default:  # the latter a reshape's view, untagged
+            self.n_views += 1
+        elif func not in _GEMM_FACTORS:
+            self.n_ops += 1
+            leaves = tree_leaves((args, kwargs, out))
+            self.bytes += sum(min(t.numel() * t.element_size(), t.untyped_storage().nbytes())
+                              for t in leaves if isinstance(t, Tensor))
+        return out
+
+
+def op_floor_rates(n_iter: int = 50) -> dict[str, float]:
+    """What this machine's torch needs at least per operator (caller's threads): ``op_us``, one elementwise op on
+    1-element tensors with its result allocated (dispatch and allocation, no data); ``view_us``, one view; and
+    ``cache_gbps``, the bandwidth of a copy that stays in cache (400 KB, the size of one predictor-sized tensor;
+    the highest bandwidth any pass can have, so the floor it gives is a lower bound). Medians of ``n_iter``
+    batches of 100 calls."""
+    a, b = torch.ones(1), torch.ones(1)
+    src = torch.ones(100_000)
+    dst = torch.empty_like(src)
+
+    def per_call_us(fn) -> float:
+        def batch() -> None:
+            for _ in range(100):
+                fn()
+        return 1e6 * statistics.median(_call_times(batch, n_iter, torch.device("cpu"))) / 100
+
+    copy_us = per_call_us(lambda: dst.copy_(src))
+    return {"op_us": per_call_us(lambda: a + b), "view_us": per_call_us(lambda: a.view(1)),
+            "cache_gbps": 2 * src.numel() * src.element_size() / copy_us / 1e3}
 
 
 def record_gemms(fn: Callable[[], object]) -> list[Gemm]:
