@@ -113,8 +113,9 @@ def _encoder_config(overrides: tuple[str, ...] = ()):
 
 
 def _add_trial_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
-    """Per trial-iteration limit of each mode: one trial's encoder arithmetic (of its stage-2 form) at the 1-thread
-    matmul rate plus its render, divided by the trials that can run at once (cores)."""
+    """Per trial-iteration limit of each mode: one trial's GEMMs at each shape's rate (:func:`training_ops`, the full
+    stage-2 form when the training part ran), else its encoder arithmetic (of its stage-2 form) at the 1-thread
+    matmul rate, plus its render, divided by the trials that can run at once (cores)."""
     from pursuit.encoder.cost import encoder_flops
     from pursuit.encoder.cost import matmul_gflops as encoder_shape_gflops
 
@@ -133,6 +134,10 @@ def _add_trial_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
                 continue
             arithmetic_ms = encoder_flops(replace(_encoder_config(overrides), stage2_form=form)) / 1e9 / one_thread * 1e3
             row["arithmetic_ms_1_thread"] = arithmetic_ms
+            ops = report.get("training_ops", {}).get(backend, {})  # the full form, at the bench's threads
+            if form == "full" and "gemm_limit_ms" in ops and report["machine"]["torch_threads"] == 1:
+                row["limit_single_rate_ms"] = (arithmetic_ms + render) / at_once
+                arithmetic_ms = ops["gemm_limit_ms"]
             for mode in row["modes"].values():
                 mode["limit_ms"] = (arithmetic_ms + render) / at_once
                 mode["ratio_to_limit"] = mode["trial_iteration_ms"] / mode["limit_ms"]
