@@ -68,14 +68,19 @@ class ActorLayout:
             offset += size
         return out
 
+    @functools.cached_property
+    def sizes(self) -> tuple[int, ...]:
+        """Entries of each layer, in order."""
+        return tuple(math.prod(s) for _, s in self.shapes)
+
     def views(self, flat: Tensor) -> dict[str, Tensor]:
-        """Named views of ``flat`` (..., n_params) as (..., *shape); writing into a view writes into ``flat``."""
-        out, offset = {}, 0
-        for name, shape in self.shapes:
-            size = math.prod(shape)
-            out[name] = flat[..., offset : offset + size].view(*flat.shape[:-1], *shape)
-            offset += size
-        return out
+        """Named views of ``flat`` (..., n_params) as (..., *shape); writing into a view writes into ``flat``.
+
+        One split into the nine layers, then a view of each: five calls per step, and slicing layer by layer cost
+        twice the time (docs/speed.md, "The learner's changes at stop 38")."""
+        lead = flat.shape[:-1]
+        return {name: part.view(*lead, *shape)
+                for (name, shape), part in zip(self.shapes, flat.split(self.sizes, -1), strict=True)}
 
 
 def init_actor(cfg: ActorConfig, n_trials: int, gen: torch.Generator, device="cpu") -> Tensor:

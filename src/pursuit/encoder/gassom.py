@@ -36,7 +36,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
-from pursuit.encoder.geometry import lattice_dist2, lattice_distance_table, orthonormalise
+from pursuit.encoder.geometry import lattice_dist2, lattice_distance_table, orthonormalise, weighted_outer_sum
 from pursuit.encoder.reductions import argmax_last
 
 _EPS = 1e-8
@@ -271,8 +271,7 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
     wc = (lr.reshape(-1, 1, 1) * w)[..., None] * pc  # (S,BP,N,K), λ (S,) folded in
     xs = x.transpose(0, 1).reshape(s, b * p, d)
     xp = torch.bmm(wc.reshape(s, b * p, n * k).transpose(1, 2), xs).view(s * n, k, d)  # λ Σ W p xᵀ
-    m = torch.bmm(  # λ M_i, one (K x BP)(BP x K) product per (s, n)
-        wc.permute(0, 2, 3, 1).reshape(s * n, k, b * p), pc.permute(0, 2, 1, 3).reshape(s * n, b * p, k))
+    m = weighted_outer_sum(wc, pc)  # λ M_i (S·N,K,K)
     eye = torch.eye(k, dtype=x.dtype, device=x.device)
     rows = bases.transpose(-1, -2).reshape(s * n, k, d)
     new_rows = xp.baddbmm_(eye - m, rows)  # (I − λM) Bᵀ + λ Σ W p xᵀ, in place (xp is ours): no 4 MB copy

@@ -69,3 +69,17 @@ def _chol_qr_rows(rows: Tensor) -> tuple[Tensor, Tensor]:
     chol, _ = torch.linalg.cholesky_ex(gram + jitter * eye)
     inv = torch.linalg.solve_triangular(chol, eye.expand_as(gram), upper=False)
     return inv @ rows, far
+
+
+def weighted_outer_sum(wc: Tensor, pc: Tensor) -> Tensor:
+    """λ M_i = Σ_k λ W_ki p_ki p_kiᵀ from wc = λ W p and pc = p, both (S,BP,N,K): (S·N,K,K).
+
+    For K = 2 the three distinct entries of the symmetric M as contiguous products summed over the BP samples: the
+    (K x BP)(BP x K) product per (s, n) needs both factors permuted into copies first, 5.6 x the time at the paper's
+    sizes (docs/speed.md, "The learner's changes at stop 38"). Equal to it to float32 round-off (tested)."""
+    s, _, n, k = pc.shape
+    if k != 2:
+        return torch.bmm(wc.permute(0, 2, 3, 1).reshape(s * n, k, -1), pc.permute(0, 2, 1, 3).reshape(s * n, -1, k))
+    diagonal = (wc * pc).sum(1)  # (S,N,2): M_00, M_11
+    off = (wc[..., 0] * pc[..., 1]).sum(1)  # (S,N): M_01 = M_10
+    return torch.stack([diagonal[..., 0], off, off, diagonal[..., 1]], -1).view(s * n, 2, 2)

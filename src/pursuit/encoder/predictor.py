@@ -62,6 +62,7 @@ class PredictorForward(NamedTuple):
     p_hat: Tensor  # (B, S, P, N, 2) predicted projections p_hat(t) (Eq. 3)
     hidden: Tensor  # (B, S, N, H) tanh activations
     mat: Tensor  # (B, S, N, 2, 2) the matrices M_{s,n}(u)
+    p_prev_swapped: Tensor  # (B, S, P, N, 2) p(t-1) with each pair swapped, shared with the update
 
 
 def init_predictor(
@@ -85,8 +86,9 @@ def init_predictor(
     )
 
 
-def _apply_2x2(m: Tensor, v: Tensor) -> Tensor:
-    """M·v per node for every patch: m (B,S,N,4) row-major 2x2, v (B,S,P,N,2) -> (B,S,P,N,2).
+def _apply_2x2(m: Tensor, v: Tensor, v_swapped: Tensor) -> Tensor:
+    """M·v per node for every patch: m (B,S,N,4) row-major 2x2, v (B,S,P,N,2) and v with each pair swapped
+    -> (B,S,P,N,2).
 
     As diag(M)·v + antidiag(M)·swap(v): contiguous passes over the patches instead of multiply-adds on strided
     halves joined by a stack (measured in docs/speed.md, "The predictor's passes"); equal to them to float32
@@ -94,7 +96,7 @@ def _apply_2x2(m: Tensor, v: Tensor) -> Tensor:
     """
     diagonal = m[..., [0, 3]][:, :, None]  # (B,S,1,N,2): alpha, delta
     anti = m[..., [1, 2]][:, :, None]  # (B,S,1,N,2): beta, gamma
-    return torch.addcmul(diagonal * v, anti, v.roll(1, -1))  # roll is the swap of a size-2 axis, faster than flip
+    return torch.addcmul(diagonal * v, anti, v_swapped)
 
 
 def forward(state: PredictorState, p_prev: Tensor, u: Tensor) -> PredictorForward:
@@ -109,8 +111,8 @@ def forward(state: PredictorState, p_prev: Tensor, u: Tensor) -> PredictorForwar
     hidden = torch.tanh(torch.einsum("bsi,snih->bsnh", u, state.w1) + state.b1)  # (B,S,N,H)
     out = torch.einsum("bsnh,snho->bsno", hidden, state.w2) + state.b2  # (B,S,N,4)
     mat = out.unflatten(-1, (2, 2))  # (B,S,N,2,2), row-major [[alpha, beta], [gamma, delta]]
-    p_hat = _apply_2x2(out, p_prev)
-    return PredictorForward(p_hat=p_hat, hidden=hidden, mat=mat)
+    swapped = p_prev.roll(1, -1)  # roll is the swap of a size-2 axis, faster than flip; once for forward and update
+    return PredictorForward(p_hat=_apply_2x2(out, p_prev, swapped), hidden=hidden, mat=mat, p_prev_swapped=swapped)
 
 
 def per_scale_input(u: Tensor, n_scales: int) -> Tensor:
@@ -157,7 +159,7 @@ def update_predictor(
         cfg: predictor settings (``learn=False`` returns ``state`` unchanged).
         state: parameters used to compute ``fwd``.
         fwd: :func:`forward` output at t.
-        p_prev, p: (B, S, P, N, 2) projections p_1(t-1) and p_1(t).
+        p_prev, p: (B, S, P, N, 2) projections p_1(t-1) (the one ``fwd`` was computed from) and p_1(t).
         u: (B, I) or (B, S, I) input used in ``fwd``.
         mask: (B,) bool envs or (B, S) bool streams allowed to learn (False on the first step after a reset);
             None = all. A scale without any allowed env keeps its parameters and step exactly.
@@ -176,7 +178,7 @@ def update_predictor(
     err = fwd.p_hat - p  # (B,S,P,N,2)
     # Σ_i e_i p_i(t-1)ᵀ from two contiguous products over the pairs (p(t-1) and p(t-1) swapped), not four
     # products of strided halves (the same rounding)
-    same, cross = (err * p_prev).sum(2), (err * p_prev.roll(1, -1)).sum(2)  # (B,S,N,2): Σe0q0, Σe1q1; Σe0q1, Σe1q0
+    same, cross = (err * p_prev).sum(2), (err * fwd.p_prev_swapped).sum(2)  # (B,S,N,2): Σe0q0, Σe1q1; Σe0q1, Σe1q0
     g_mat = torch.stack([same[..., 0], cross[..., 0], cross[..., 1], same[..., 1]], -1)
     g_mat = g_mat * (2.0 / n_p)  # dL/dM = (2/P) Σ_i e_i p_i(t-1)ᵀ, row-major (B,S,N,4)
     g_pre = torch.einsum("bsno,snho->bsnh", g_mat, state.w2) * (1 - fwd.hidden.square())  # back through tanh

@@ -379,7 +379,9 @@ def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened
     if whitened:
         f += 2 * bp * (dim if in_dim is None else in_dim) * dim
     if learn:
-        f += 2 * bp * dim * mk + 2 * dim * mk * 2 + 10 * dim * mk  # Σ x pᵀ, B·(Σ p pᵀ), Gram-Schmidt
+        # Σ x pᵀ, (I − λM)·Bᵀ, and the orthonormalisation's Gram matrices and L⁻¹·rows (4·D·2N each; the K × K
+        # blocks M = Σ p pᵀ are O(BP·N) elementwise work, like the normalisations)
+        f += 2 * bp * dim * mk + 2 * dim * mk * 2 + 8 * dim * mk
         f += 2 * bp * n_nodes * n_nodes  # transition EM: Γ̂(t−1)ᵀ(Γ̂(t) ⊘ Γ̂(t−1)A); Γ̂(t−1)A is the HMM prior's
     return n_scales * f
 

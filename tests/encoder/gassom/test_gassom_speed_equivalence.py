@@ -135,3 +135,15 @@ def test_orthonormalise_matches_previous_implementation(k):
     assert (geometry.orthonormalise(b) - _ref_orthonormalise(b)).abs().max() <= 1e-5
     near = _ref_orthonormalise(b) + 1e-3 * b  # one sweep
     assert (geometry.orthonormalise(near) - _ref_orthonormalise(near)).abs().max() <= 1e-6
+
+
+def test_the_weighted_outer_sum_equals_the_batched_product_it_replaces():
+    """M_i = Σ_k λ W_ki p_ki p_kiᵀ from wc = λ W p: the K = 2 form by three summed products equals the permuted
+    (K x BP)(BP x K) product to float32 rounding, and is exactly symmetric."""
+    gen = torch.Generator().manual_seed(11)
+    pc = torch.randn(2, 30, 16, 2, generator=gen)
+    wc = torch.rand(2, 30, 16, 1, generator=gen) * pc  # a weight per (scale, sample, node) times p
+    m = geometry.weighted_outer_sum(wc, pc)
+    ref = torch.bmm(wc.permute(0, 2, 3, 1).reshape(32, 2, 30), pc.permute(0, 2, 1, 3).reshape(32, 30, 2))
+    torch.testing.assert_close(m, ref, rtol=1e-5, atol=1e-6)
+    assert torch.equal(m, m.transpose(1, 2))
