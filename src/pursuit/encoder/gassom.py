@@ -252,18 +252,21 @@ def neighbourhood(cfg: GassomConfig, posterior: Tensor, sigma_h: Tensor) -> Tens
     return table.view(-1).index_select(0, (rows + offset).view(-1)).view(rows.shape)
 
 
-def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Tensor, lr: Tensor) -> Tensor:
+def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Tensor, lr: Tensor,
+                q: Tensor | None = None) -> Tensor:
     """B + λ·D before orthonormalisation, with the pooled correction [docs/model.md §3.4; NECO eq. 2.33]
 
         D_i = Σ_k W_ki (x_k p_kiᵀ − B_i p_ki p_kiᵀ),   W = h/‖p‖ (‖x‖ = 1),
 
     divided by the pooling of ``cfg.step_rule``. Computed on rows as λ·Σ W p xᵀ + (I − λM_i) B_iᵀ with
-    M_i = Σ_k W_ki p_ki p_kiᵀ: one GEMM plus one batched K×K product. Returns (S,N,D,K) (a view of rows)."""
+    M_i = Σ_k W_ki p_ki p_kiᵀ: one GEMM plus one batched K×K product; ``q`` = energy(proj) if the caller has it.
+    Returns (S,N,D,K) (a view of rows)."""
     b, s, p, d = x.shape
     n, k = proj.shape[-2:]
     pc = proj.transpose(0, 1).reshape(s, b * p, n, k)  # (S,BP,N,K)
     hs = h.transpose(0, 1).reshape(s, b * p, n)
-    w = hs / ((energy(pc).sqrt_() if k == 2 else pc.norm(dim=-1)) + _EPS)  # (S,BP,N)
+    norm = pc.norm(dim=-1) if k != 2 else energy(pc).sqrt_() if q is None else q.transpose(0, 1).reshape(s, b * p, n).sqrt()
+    w = hs / (norm + _EPS)  # (S,BP,N); ‖p‖ from the energies for K = 2, the caller's if given (the same values)
     if cfg.step_rule == "patch_mean":
         w = w / (b * p)
     elif cfg.step_rule == "per_node":  # docs/tuning.md §9.4 (2): move each node towards the mean of its own samples
@@ -309,6 +312,7 @@ def update(
     prev_belief: Tensor | None = None,
     scale_mask: Tensor | None = None,
     prior: Prior | None = None,
+    q: Tensor | None = None,
 ) -> GassomState:
     """One online learning step [NECO eq. 2.33 (hard) / 2.34 (soft), docs/model.md §3.4, §3.6, §3.9].
 
@@ -329,13 +333,14 @@ def update(
             :func:`pursuit.encoder.pathway.stack_trials`).
         prior: the prediction step that ``filter_with_prior`` made from ``prev_belief`` and this state (None:
             the transition update computes it).
+        q: (B,S,P,N) energy(proj), when the caller has it (saves computing it again; None: computed).
 
     Returns:
         A new GassomState.
     """
     lr, sigma_h = schedules(cfg, state.step)
     h = neighbourhood(cfg, posterior, sigma_h)
-    bases = orthonormalise(_basis_step(cfg, state.bases, x, proj, h, lr))
+    bases = orthonormalise(_basis_step(cfg, state.bases, x, proj, h, lr, q))
     log_trans, stats = state.log_trans, state.trans_stats
     if cfg.prior == "learned" and prev_belief is not None and cfg.trans_lr > 0:
         log_trans, stats = _transition_step(cfg, state, prev_belief, posterior, prior)

@@ -316,7 +316,7 @@ def stage2_encode(
         if ph == "burnin":
             new = _burnin(cfg, st, y, keep)
         elif ph == "learn" and cfg.learn and bool(keep.any()):
-            new = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep, prior))
+            new = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep, prior, q))
         it = st.it + 1
         fresh = torch.zeros_like(st.fresh)
         if cfg.belief_reset_it > 0 and int(it) % cfg.belief_reset_it == 0:
@@ -332,20 +332,22 @@ def _per_scale(mask: Tensor, n_scales: int) -> Tensor:
 
 
 def _learn(gcfg: gassom.GassomConfig, st: Stage2State, y: Tensor, proj: Tensor, post: Tensor,
-           keep: Tensor, prior: gassom.Prior | None = None) -> gassom.GassomState:
+           keep: Tensor, prior: gassom.Prior | None = None, q: Tensor | None = None) -> gassom.GassomState:
     """The GASSOM step from the streams in ``keep`` (B,S) bool.
 
     All kept: one update with the EM step. One env (B = 1, e.g. independent trials along S): the scales that
     are not kept are masked out, so each scale learns exactly as it would alone. Several envs with some dropped:
     the envs with every scale kept learn, without the EM step, which needs a valid γ̂(t-1) for every stream."""
     if bool(keep.all()):
-        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, prior=prior)
+        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, prior=prior, q=q)
     if keep.shape[0] == 1:
-        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, scale_mask=keep[0], prior=prior)
+        return gassom.update(gcfg, st.gassom, y, proj, post, prev_belief=st.belief, scale_mask=keep[0], prior=prior,
+                             q=q)
     env = keep.all(1)
     if not bool(env.any()):
         return st.gassom
-    return gassom.update(gcfg, st.gassom, y[env], proj[env], post[env], prev_belief=None)
+    return gassom.update(gcfg, st.gassom, y[env], proj[env], post[env], prev_belief=None,
+                         q=None if q is None else q[env])
 
 
 def reset_streams(st: Stage2State, mask: Tensor) -> Stage2State:

@@ -65,7 +65,9 @@ def test_update_matches_previous_implementation(k, step0, rule, winner):
         assert torch.equal(gs.energy(proj), proj.pow(2).sum(-1))
         post = gs.filter(cfg, st, gs.energy(proj), None)
         post_ref = gs.filter(cfg, ref, proj_ref.pow(2).sum(-1), None)
+        given = gs.update(cfg, st, x, proj, post, q=gs.energy(proj))  # the caller's energies: the same step
         st = gs.update(cfg, st, x, proj, post)
+        assert torch.equal(given.bases, st.bases)
         ref = _ref_update(cfg, ref, x, proj_ref, post_ref)
     assert (st.bases - ref.bases).abs().max() <= 1e-5
     assert torch.equal(st.step, ref.step)
