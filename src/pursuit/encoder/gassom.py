@@ -265,8 +265,11 @@ def _basis_step(cfg: GassomConfig, bases: Tensor, x: Tensor, proj: Tensor, h: Te
     n, k = proj.shape[-2:]
     pc = proj.transpose(0, 1).reshape(s, b * p, n, k)  # (S,BP,N,K)
     hs = h.transpose(0, 1).reshape(s, b * p, n)
-    norm = pc.norm(dim=-1) if k != 2 else energy(pc).sqrt_() if q is None else q.transpose(0, 1).reshape(s, b * p, n).sqrt()
-    w = hs / (norm + _EPS)  # (S,BP,N); ‖p‖ from the energies for K = 2, the caller's if given (the same values)
+    if k != 2:
+        norm = pc.norm(dim=-1)
+    else:  # ‖p‖ from the energies: the caller's if given (the same values), else made here
+        norm = energy(pc).sqrt_() if q is None else q.transpose(0, 1).reshape(s, b * p, n).sqrt()
+    w = hs / (norm + _EPS)  # (S,BP,N)
     if cfg.step_rule == "patch_mean":
         w = w / (b * p)
     elif cfg.step_rule == "per_node":  # docs/tuning.md §9.4 (2): move each node towards the mean of its own samples
@@ -303,17 +306,9 @@ def _transition_step(
     return a_new.log_(), stats
 
 
-def update(
-    cfg: GassomConfig,
-    state: GassomState,
-    x: Tensor,
-    proj: Tensor,
-    posterior: Tensor,
-    prev_belief: Tensor | None = None,
-    scale_mask: Tensor | None = None,
-    prior: Prior | None = None,
-    q: Tensor | None = None,
-) -> GassomState:
+def update(cfg: GassomConfig, state: GassomState, x: Tensor, proj: Tensor, posterior: Tensor,
+           prev_belief: Tensor | None = None, scale_mask: Tensor | None = None, prior: Prior | None = None,
+           q: Tensor | None = None) -> GassomState:
     """One online learning step [NECO eq. 2.33 (hard) / 2.34 (soft), docs/model.md §3.4, §3.6, §3.9].
 
     B_i ← orth(B_i + λ(n)·D_i) with the winners of ``posterior`` and the lattice neighbourhood, then (prior
