@@ -30,7 +30,7 @@ def _tiny_run() -> RunConfig:
 
 def _with_bases(learner, bases):
     g = learner.encoder.stage2.gassom
-    learner.encoder.stage2.gassom = gs.GassomState(bases=bases, log_trans=g.log_trans, trans_stats=g.trans_stats,
+    learner.encoder.stage2.gassom = gs.GassomState(bases=bases, trans=g.trans, trans_stats=g.trans_stats,
                                                    step=g.step)
     return learner
 

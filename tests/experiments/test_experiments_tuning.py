@@ -128,7 +128,7 @@ def _plant(run_cfg, learner, arch):
         cols.append(_hand_x2(learner.encoder, arch, x[:, :, :, 0], x[:, :, :, 1], u)[0])  # (S,4,D)
     bases = geometry.orthonormalise(torch.stack(cols, -1))  # (S,M=4,D,2)
     g = learner.encoder.stage2.gassom
-    learner.encoder.stage2.gassom = gs.GassomState(bases=bases, log_trans=g.log_trans, trans_stats=g.trans_stats,
+    learner.encoder.stage2.gassom = gs.GassomState(bases=bases, trans=g.trans, trans_stats=g.trans_stats,
                                                    step=g.step)
 
 

@@ -83,7 +83,8 @@ class GassomState:
         bases: (S,N,D,K) float32, orthonormal columns per node (B_{s,n} of Eq. 2). Stored as the transposed
             view of a contiguous (S,N,K,D) tensor so that every basis vector is contiguous and the GEMMs need
             no copies; any layout is accepted as input (only speed differs).
-        log_trans: (S,N,N) float32, log a_ij; row i = previous node, column j = next node (row-stochastic A).
+        trans: (S,N,N) float32, the row-stochastic transition matrix A; row i = previous node, column j = next node
+            (kept as A, not log A: each step uses A, and a log here and an exp there cost 0.3 ms per step).
         trans_stats: (S,N,N) float32, online-EM sufficient statistics (joint two-slice mass; docs/model.md §3.6).
         step: (S,) int64, updates applied per scale (drives the schedules of docs/model.md §3.5). Per scale because the S
             axis may also hold independent trials (:func:`pursuit.encoder.pathway.stack_trials`), which may skip
@@ -91,7 +92,7 @@ class GassomState:
     """
 
     bases: Tensor
-    log_trans: Tensor
+    trans: Tensor
     trans_stats: Tensor
     step: Tensor
 
@@ -137,7 +138,7 @@ def init_state(
     else:
         a = torch.full((s, n, n), 1.0 / n, device=device)
     return GassomState(
-        bases=bases, log_trans=a.log(), trans_stats=a / n, step=torch.zeros(s, dtype=torch.int64, device=device)
+        bases=bases, trans=a, trans_stats=a / n, step=torch.zeros(s, dtype=torch.int64, device=device)
     )
 
 
@@ -181,7 +182,7 @@ def beta(cfg: GassomConfig) -> float:
 class Prior(NamedTuple):
     """The HMM's prediction step of :func:`filter_with_prior`, kept for the transition update of the same step."""
 
-    trans: Tensor  # (S,N,N) A = exp(log_trans)
+    trans: Tensor  # (S,N,N) A, the state's
     predicted: Tensor  # (S,BP,N) γ̂(t−1)·A, clamped at 1e-30 (read-only: the filter's logits come from its log)
 
 
@@ -190,7 +191,7 @@ def _prior(cfg: GassomConfig, state: GassomState, belief: Tensor | None) -> Prio
     if belief is None or cfg.prior == "uniform":
         return None
     b, s, p, n = belief.shape
-    trans = state.log_trans.exp()
+    trans = state.trans
     g = belief.transpose(0, 1).reshape(s, b * p, n)
     return Prior(trans, torch.bmm(g, trans).clamp_min_(1e-30))  # (S,BP,N): prediction through Aᵀ
 
@@ -202,7 +203,7 @@ def filter(cfg: GassomConfig, state: GassomState, energy: Tensor, belief: Tensor
 
     Args:
         cfg: config (σ_N, σ_W and the prior mode).
-        state: provides log_trans (S,N,N).
+        state: provides trans (S,N,N).
         energy: (B,S,P,N) squared projection lengths q.
         belief: (B,S,P,N) previous posteriors γ̂(t−1), or None at the start / after a reset (uniform π).
 
@@ -292,7 +293,7 @@ def _transition_step(
 
     ``prior``: the filter's γ̂(t−1)·A from ``prev`` and this state (:func:`filter_with_prior`), else computed here.
 
-    Returns (log_trans, trans_stats), each (S,N,N)."""
+    Returns (trans, trans_stats), each (S,N,N)."""
     b, s, p, n = post.shape
     g0 = prev.transpose(0, 1).reshape(s, b * p, n)
     g1 = post.transpose(0, 1).reshape(s, b * p, n)
@@ -303,7 +304,7 @@ def _transition_step(
     stats = xi.mul_(cfg.trans_lr).add_((1.0 - cfg.trans_lr) * state.trans_stats)
     a_new = stats + 1e-8 / n
     a_new = a_new.div_(a_new.sum(-1, keepdim=True))
-    return a_new.log_(), stats
+    return a_new, stats
 
 
 def update(cfg: GassomConfig, state: GassomState, x: Tensor, proj: Tensor, posterior: Tensor,
@@ -336,28 +337,28 @@ def update(cfg: GassomConfig, state: GassomState, x: Tensor, proj: Tensor, poste
     lr, sigma_h = schedules(cfg, state.step)
     h = neighbourhood(cfg, posterior, sigma_h)
     bases = orthonormalise(_basis_step(cfg, state.bases, x, proj, h, lr, q))
-    log_trans, stats = state.log_trans, state.trans_stats
+    trans, stats = state.trans, state.trans_stats
     if cfg.prior == "learned" and prev_belief is not None and cfg.trans_lr > 0:
-        log_trans, stats = _transition_step(cfg, state, prev_belief, posterior, prior)
+        trans, stats = _transition_step(cfg, state, prev_belief, posterior, prior)
     if scale_mask is None:
-        return replace(state, bases=bases, log_trans=log_trans, trans_stats=stats, step=state.step + 1)
+        return replace(state, bases=bases, trans=trans, trans_stats=stats, step=state.step + 1)
     m = scale_mask.view(-1, 1, 1)
     rows = torch.where(m[..., None], bases.transpose(-1, -2), state.bases.transpose(-1, -2))  # keep the row layout
     return replace(
-        state, bases=rows.transpose(-1, -2), log_trans=torch.where(m, log_trans, state.log_trans),
+        state, bases=rows.transpose(-1, -2), trans=torch.where(m, trans, state.trans),
         trans_stats=torch.where(m, stats, state.trans_stats), step=state.step + scale_mask.to(state.step.dtype))
 
 
 def transition(state: GassomState) -> Tensor:
     """Row-stochastic transition matrices A (S,N,N)."""
-    return state.log_trans.exp()
+    return state.trans
 
 
 def state_dict(state: GassomState) -> dict[str, Tensor]:
     """Plain-tensor dict of the state, loadable with ``torch.load(weights_only=True)``."""
     return {
         "bases": state.bases,
-        "log_trans": state.log_trans,
+        "trans": state.trans,
         "trans_stats": state.trans_stats,
         "step": state.step,
     }
@@ -366,21 +367,25 @@ def state_dict(state: GassomState) -> dict[str, Tensor]:
 def load_state(d: dict[str, Tensor], device: str | torch.device | None = None) -> GassomState:
     """Inverse of :func:`state_dict` (extra keys, e.g. metadata, are ignored); tensors move to ``device`` if given.
 
-    ``log_trans`` may be absent (then uniform 1/N; e.g. frozen stage-1 files that ship bases only) and so may
-    ``trans_stats`` (then A/N)."""
+    ``trans`` may be absent: then A = exp(``log_trans``), the form of the files written before 2026-12-24 (the A their
+    code used), else uniform 1/N (e.g. frozen stage-1 files that ship bases only); ``trans_stats`` too (then A/N)."""
 
     def mv(t: Tensor) -> Tensor:
         return t if device is None else t.to(device)
 
     bases = mv(d["bases"])
     s, n = bases.shape[:2]
-    lt = d.get("log_trans")
-    log_trans = torch.full((s, n, n), -math.log(n), device=bases.device) if lt is None else mv(lt).to(torch.float32)
+    if "trans" in d:
+        trans = mv(d["trans"]).to(torch.float32)
+    elif "log_trans" in d:
+        trans = mv(d["log_trans"]).to(torch.float32).exp()
+    else:
+        trans = torch.full((s, n, n), 1.0 / n, device=bases.device)
     stats = d.get("trans_stats")
-    stats = log_trans.exp() / log_trans.shape[-1] if stats is None else mv(stats).to(torch.float32)
+    stats = trans / trans.shape[-1] if stats is None else mv(stats).to(torch.float32)
     return GassomState(
         bases=bases.to(torch.float32),
-        log_trans=log_trans,
+        trans=trans,
         trans_stats=stats,
         # files written before the trial axis hold one count for all scales
         step=mv(d["step"]).to(torch.int64).reshape(-1).expand(s).clone(),

@@ -334,7 +334,7 @@ _TRIAL_LAYOUT: dict[type, dict[str, tuple[str, int]]] = {
                    "stage2_lift": _SCALE},
     s2.Stage2State: {"belief": ("scale", 1), "fresh": ("scale", 1), "it": ("shared", 0),
                      **dict.fromkeys(("cov", "cov_count", "in_map", "whitener", "win_counts", "lift"), _SCALE)},
-    gs.GassomState: dict.fromkeys(("bases", "log_trans", "trans_stats", "step"), _SCALE),
+    gs.GassomState: dict.fromkeys(("bases", "trans", "trans_stats", "step"), _SCALE),
     pred.PredictorState: dict.fromkeys(("w1", "b1", "w2", "b2", "step"), _SCALE),
     sc.SparseState: dict.fromkeys(("dictionary", "step"), _SCALE),
 }

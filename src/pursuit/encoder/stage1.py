@@ -176,7 +176,7 @@ def save_bases(state: gs.GassomState, path: str | Path, meta: dict, transitions:
     path = Path(path)
     data = dict(gs.state_dict(state))
     if not transitions:
-        del data["log_trans"], data["trans_stats"]
+        del data["trans"], data["trans_stats"]
     data["meta"] = meta
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(data, tmp)
@@ -188,10 +188,10 @@ def load_bases(path: str | Path) -> tuple[gs.GassomState, dict]:
     the saved config when its prior is ``fixed`` (uniform otherwise)."""
     data = torch.load(path, weights_only=True, map_location="cpu")
     meta = data.get("meta", {})
-    if "log_trans" not in data and "config" in meta:
+    if "trans" not in data and "log_trans" not in data and "config" in meta:
         g = from_dict(Stage1Config, meta["config"]).gassom
         if g.prior == "fixed" and g.n_nodes == data["bases"].shape[1]:
-            data["log_trans"] = gs.fixed_transition(g).log().expand(data["bases"].shape[0], -1, -1).clone()
+            data["trans"] = gs.fixed_transition(g).expand(data["bases"].shape[0], -1, -1).clone()
     return gs.load_state(data), meta
 
 

@@ -19,10 +19,10 @@ def ref_project(bases, x):
     return out
 
 
-def ref_filter(cfg, log_trans, q, belief):
+def ref_filter(cfg, trans, q, belief):
     beta = 1 / (2 * cfg.sigma_n**2) - 1 / (2 * cfg.sigma_w**2)
     out = torch.zeros_like(q)
-    a = log_trans.exp()
+    a = trans
     for idx in torch.cartesian_prod(*[torch.arange(m) for m in q.shape[:3]]):
         bi, si, pi = idx.tolist()
         e = torch.exp(beta * (q[bi, si, pi] - q[bi, si, pi].max()))
@@ -69,9 +69,9 @@ def ref_update(cfg, state, x, proj, post, prev):
             elif cfg.step_rule == "per_node":
                 delta /= max(1.0, hsum)
             new[si, ni] = _gram_schmidt(state.bases[si, ni] + lr * delta)
-    log_trans = state.log_trans.clone()
+    trans = state.trans.clone()
     if cfg.prior == "learned" and prev is not None:
-        a = state.log_trans.exp()
+        a = state.trans
         for si in range(s):
             xi = torch.zeros(n, n)
             for bi in range(b):
@@ -83,5 +83,5 @@ def ref_update(cfg, state, x, proj, post, prev):
                             xi[i, j] += g0[i] * a[si, i, j] * g1[j] / pri[j]
             stats = (1 - cfg.trans_lr) * state.trans_stats[si] + cfg.trans_lr * xi / (b * p)
             stats = stats + 1e-8 / n
-            log_trans[si] = (stats / stats.sum(1, keepdim=True)).log()
-    return new, log_trans
+            trans[si] = stats / stats.sum(1, keepdim=True)
+    return new, trans

@@ -43,7 +43,7 @@ def test_init_shapes_and_orthonormal():
     cfg = gs.GassomConfig(n_nodes=9, dim=12, prior="learned")
     s = gs.init_state(cfg, 2, _gen())
     assert s.bases.shape == (2, 9, 12, 2) and s.bases.dtype == torch.float32
-    assert s.log_trans.shape == (2, 9, 9) and s.step.dtype == torch.int64 and s.step.shape == (2,)
+    assert s.trans.shape == (2, 9, 9) and s.step.dtype == torch.int64 and s.step.shape == (2,)
     assert _max_orth_err(s.bases) < 1e-5
     assert torch.allclose(gs.transition(s).sum(-1), torch.ones(2, 9), atol=1e-5)
 
@@ -66,11 +66,11 @@ def test_batched_equals_loop(step_rule, winner, prior):
     proj = gs.project(s, x)
     assert torch.allclose(proj, ref_project(s.bases, x), atol=1e-5)
     post = gs.filter(cfg, s, gs.energy(proj), prev)
-    assert torch.allclose(post, ref_filter(cfg, s.log_trans, gs.energy(proj), prev), atol=1e-5)
+    assert torch.allclose(post, ref_filter(cfg, s.trans, gs.energy(proj), prev), atol=1e-5)
     new = gs.update(cfg, s, x, proj, post, prev_belief=prev)
-    ref_bases, ref_log_trans = ref_update(cfg, s, x, proj, post, prev)
+    ref_bases, ref_trans = ref_update(cfg, s, x, proj, post, prev)
     assert torch.allclose(new.bases, ref_bases, atol=1e-4)
-    assert torch.allclose(new.log_trans, ref_log_trans, atol=1e-4)
+    assert torch.allclose(new.trans, ref_trans, atol=1e-5)
     assert int(new.step) == 4 and int(s.step) == 3  # a new state; the input state is untouched
 
 
@@ -133,7 +133,7 @@ def test_filter_uniform_prior_is_softmax():
 def test_filter_prior_carries_belief():
     cfg = gs.GassomConfig(n_nodes=4, dim=10, prior="learned")
     s = gs.init_state(cfg, 1, _gen())
-    s.log_trans = torch.eye(4).mul(0.96).add(0.01)[None].log()  # very slow chain
+    s.trans = torch.eye(4).mul(0.96).add(0.01)[None]  # very slow chain
     belief = torch.tensor([0.0, 0.0, 1.0, 0.0]).view(1, 1, 1, 4)
     post = gs.filter(cfg, s, torch.zeros(1, 1, 1, 4), belief)  # flat evidence: the prior decides
     assert int(post.argmax()) == 2 and float(post.max()) == pytest.approx(0.97, abs=1e-5)
@@ -202,3 +202,13 @@ def test_planted_recovery_hard_and_slowness_helps():
     assert int((worst < 10).sum()) >= 8  # hard competitive learning leaves a few planted subspaces shared
     assert self_mass > 0.75  # learned A recovers the slow chain (uniform init 1/16 = 0.06)
     assert float(ang.mean()) < float(ang_u.mean())  # the temporal prior (slowness) helps recovery
+
+
+def test_a_state_written_with_log_a_loads_as_the_a_it_used():
+    """Files written before 2026-12-24 hold log A; their code took exp(log A) at every step, so that is A now."""
+    cfg = gs.GassomConfig(n_nodes=9, dim=12, prior="learned")
+    s = gs.init_state(cfg, 2, _gen())
+    old = {k: v for k, v in gs.state_dict(s).items() if k != "trans"} | {"log_trans": s.trans.log()}
+    loaded = gs.load_state(old)
+    assert torch.equal(loaded.trans, s.trans.log().exp()) and torch.equal(loaded.bases, s.bases)
+    assert torch.equal(gs.load_state(gs.state_dict(s)).trans, s.trans)  # written now: A itself, bit for bit

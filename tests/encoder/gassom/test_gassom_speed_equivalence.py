@@ -85,13 +85,13 @@ def test_prepare_input_matches_previous_implementation():
 
 def _ref_transition_step(cfg, st, prev, post):
     b, s, p, n = post.shape
-    a = st.log_trans.exp()
+    a = st.trans
     g0, g1 = prev.transpose(0, 1).reshape(s, b * p, n), post.transpose(0, 1).reshape(s, b * p, n)
     ratio = g1 / torch.bmm(g0, a).clamp_min(1e-30)
     xi = a * torch.bmm(g0.transpose(1, 2), ratio) / (b * p)
     stats = (1.0 - cfg.trans_lr) * st.trans_stats + cfg.trans_lr * xi
     a_new = stats + 1e-8 / n
-    return (a_new / a_new.sum(-1, keepdim=True)).log(), stats
+    return a_new / a_new.sum(-1, keepdim=True), stats
 
 
 def test_transition_step_and_filter_match_previous_implementation():
@@ -100,26 +100,26 @@ def test_transition_step_and_filter_match_previous_implementation():
     st = gs.init_state(cfg, n_scales=2, gen=gen)
     prev = torch.softmax(torch.randn(2, 2, 5, 16, generator=gen), -1)
     q = torch.rand(2, 2, 5, 16, generator=gen)
-    pri = torch.bmm(prev.transpose(0, 1).reshape(2, 10, 16), st.log_trans.exp()).clamp_min(1e-30).log()
+    pri = torch.bmm(prev.transpose(0, 1).reshape(2, 10, 16), st.trans).clamp_min(1e-30).log()
     ref_post = torch.softmax(gs.beta(cfg) * q + pri.view(2, 2, 5, 16).transpose(0, 1), dim=-1)
     post = gs.filter(cfg, st, q, prev)
     assert torch.equal(post, ref_post)
-    log_trans, stats = gs._transition_step(cfg, st, prev, post)
-    ref_lt, ref_stats = _ref_transition_step(cfg, st, prev, post)
-    assert torch.equal(stats, ref_stats) and torch.equal(log_trans, ref_lt)
+    trans, stats = gs._transition_step(cfg, st, prev, post)
+    ref_a, ref_stats = _ref_transition_step(cfg, st, prev, post)
+    assert torch.equal(stats, ref_stats) and torch.equal(trans, ref_a)
     # the filter's prediction step handed to the update: the same update, bit for bit, and the filter's own
     # posterior and prior unchanged by it
     post2, prior = gs.filter_with_prior(cfg, st, q, prev)
     kept = prior.predicted.clone()
     assert torch.equal(post2, post)
-    log_trans2, stats2 = gs._transition_step(cfg, st, prev, post, prior)
-    assert torch.equal(stats2, ref_stats) and torch.equal(log_trans2, ref_lt) and torch.equal(prior.predicted, kept)
+    trans2, stats2 = gs._transition_step(cfg, st, prev, post, prior)
+    assert torch.equal(stats2, ref_stats) and torch.equal(trans2, ref_a) and torch.equal(prior.predicted, kept)
     x = torch.nn.functional.normalize(torch.randn(2, 2, 5, 10, generator=gen), dim=-1)
     proj = gs.project(st, x)
     post3, prior3 = gs.filter_with_prior(cfg, st, gs.energy(proj), prev)
     with_prior = gs.update(cfg, st, x, proj, post3, prev_belief=prev, prior=prior3)
     without = gs.update(cfg, st, x, proj, post3, prev_belief=prev)
-    for name in ("bases", "log_trans", "trans_stats", "step"):
+    for name in ("bases", "trans", "trans_stats", "step"):
         assert torch.equal(getattr(with_prior, name), getattr(without, name)), name
 
 

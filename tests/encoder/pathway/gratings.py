@@ -22,7 +22,7 @@ def gabor_stage1(n_nodes: int, gen: torch.Generator, n_scales: int = 2) -> gs.Ga
     pair = torch.stack([env * torch.cos(arg), env * torch.sin(arg)], -1).flatten(2, 3)  # (S,N,100,2)
     pair = pair - pair.mean(2, keepdim=True)
     st = gs.init_state(gs.GassomConfig(n_nodes=n_nodes, dim=100), n_scales, gen)
-    return gs.GassomState(bases=geometry.orthonormalise(pair), log_trans=st.log_trans, trans_stats=st.trans_stats,
+    return gs.GassomState(bases=geometry.orthonormalise(pair), trans=st.trans, trans_stats=st.trans_stats,
                           step=st.step)
 
 
