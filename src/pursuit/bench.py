@@ -154,15 +154,20 @@ def training_ops(backend: str, overrides: tuple[str, ...] = (), first: int = 20,
 
     from pursuit.encoder.cost import OpRecorder, gemm_rate, op_floor_rates
 
-    recorder, n = OpRecorder(), last - first
+    recorder, n, active = OpRecorder(), last - first, []
 
     def record(report) -> None:
         if report.iteration == first:
-            recorder.__enter__()
+            active.append(recorder.__enter__())
         elif report.iteration == last:
             recorder.__exit__(None, None, None)
+            active.clear()
 
-    bench_loop(backend, [0], 30, overrides=overrides, callback=record)
+    try:
+        bench_loop(backend, [0], 30, overrides=overrides, callback=record)
+    finally:  # a loop that fails while recording must not leave the dispatch mode on
+        if active:
+            recorder.__exit__(None, None, None)
     floor = op_floor_rates()
     counts = Counter(recorder.gemms)
     gemms = [{"shape": [g.batch, g.m, g.k, g.n], "layout": g.layout, "per_iteration": c / n, "mflop": g.flops / 1e6,

@@ -116,16 +116,23 @@ def test_training_ops_record_whole_iterations_and_set_the_training_limit():
 def test_the_trials_limit_takes_the_recorded_gemms_for_the_full_form_at_one_thread():
     from pursuit.bench import _add_trial_limits
 
-    def limits(threads: int) -> dict:
+    def rows(threads: int) -> dict:
         mode = {"trial_iteration_ms": 10.0}
         report = {"machine": {"torch_threads": threads}, "world": {"mujoco": {"render_window_ms": 2.0}},
                   "training_ops": {"mujoco": {"gemm_limit_ms": 9.0}},
                   "trials": {"mujoco": {"trials": 2, "cores": 2, "full": {"modes": {"processes": dict(mode)}},
                                         "span": {"modes": {"processes": dict(mode)}}}}}
         _add_trial_limits(report)
-        return {form: report["trials"]["mujoco"][form]["modes"]["processes"]["limit_ms"] for form in ("full", "span")}
+        return {form: report["trials"]["mujoco"][form] for form in ("full", "span")}
 
-    one = limits(1)
-    assert math.isclose(one["full"], (9.0 + 2.0) / 2)  # the recorded GEMMs plus the render, two trials at once
-    assert one["span"] != one["full"]  # another form: its counted arithmetic at the probe's rate
-    assert limits(2)["full"] != one["full"]  # rates measured at two threads are not a one-thread trial's
+    def limit(row: dict) -> float:
+        return row["modes"]["processes"]["limit_ms"]
+
+    one = rows(1)
+    assert math.isclose(limit(one["full"]), (9.0 + 2.0) / 2)  # the recorded GEMMs plus the render, two at once
+    assert math.isclose(one["full"]["limit_single_rate_ms"], (one["full"]["arithmetic_ms_1_thread"] + 2.0) / 2)
+    # another form, or rates recorded at two threads: the counted arithmetic at the one-thread probe instead
+    two = rows(2)
+    for row in (one["span"], two["full"]):
+        assert math.isclose(limit(row), (row["arithmetic_ms_1_thread"] + 2.0) / 2)
+        assert "limit_single_rate_ms" not in row

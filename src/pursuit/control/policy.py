@@ -55,23 +55,18 @@ class ActorLayout:
             )
         )
 
-    @property
-    def n_params(self) -> int:
-        return sum(math.prod(s) for _, s in self.shapes)
-
-    def mask(self, names: tuple[str, ...]) -> Tensor:
-        """(n_params,) bool, True on the entries of the named layers."""
-        out, offset = torch.zeros(self.n_params, dtype=torch.bool), 0
-        for name, shape in self.shapes:
-            size = math.prod(shape)
-            out[offset : offset + size] = name in names
-            offset += size
-        return out
-
     @functools.cached_property
     def sizes(self) -> tuple[int, ...]:
         """Entries of each layer, in order."""
         return tuple(math.prod(s) for _, s in self.shapes)
+
+    @property
+    def n_params(self) -> int:
+        return sum(self.sizes)
+
+    def mask(self, names: tuple[str, ...]) -> Tensor:
+        """(n_params,) bool, True on the entries of the named layers."""
+        return torch.cat([torch.full((size,), name in names) for (name, _), size in zip(self.shapes, self.sizes)])
 
     def views(self, flat: Tensor) -> dict[str, Tensor]:
         """Named views of ``flat`` (..., n_params) as (..., *shape); writing into a view writes into ``flat``.
