@@ -8,9 +8,16 @@ never shifts the others. NumPy ``Generator`` objects drive the world; ``torch.Ge
 from __future__ import annotations
 
 import hashlib
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
+
+# torch is imported where a torch stream is made, not here: the world layer needs only NumPy streams, and a world
+# process (pursuit.world.workers) that never imports torch starts about 1.5 s sooner (docs/speed.md, "The suite at
+# stop 39")
 
 
 def stream_key(name: str) -> list[int]:
@@ -39,6 +46,8 @@ def numpy_stream(root_seed: int, name: str) -> np.random.Generator:
 
 def torch_stream(root_seed: int, name: str, device: str | torch.device = "cpu") -> torch.Generator:
     """A torch generator for stream ``name`` on ``device``."""
+    import torch
+
     seed = int(seed_sequence(root_seed, name).generate_state(2, np.uint64)[0] >> np.uint64(1))
     gen = torch.Generator(device=device)
     gen.manual_seed(seed)
