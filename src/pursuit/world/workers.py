@@ -61,7 +61,7 @@ class WorldProcess:
         busy_s: seconds the worker spent inside world calls so far (its share of the work, for overlap figures).
     """
 
-    def __init__(self, cfg: WorldConfig, seed: int) -> None:
+    def __init__(self, cfg: WorldConfig, seed: int, wait: bool = True) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         # one BLAS / OpenMP thread per worker: the cores belong to the learner and the other worlds
@@ -78,8 +78,16 @@ class WorldProcess:
                     os.environ[k] = v
         child.close()
         self.cfg, self.seed, self.busy_s = cfg, seed, 0.0
-        self._pending: str | None = None
-        self._receive("start")
+        self._pending: str | None = "start"
+        if wait:
+            self.wait_started()
+
+    def wait_started(self) -> None:
+        """Wait until the worker has built its world (raises its error if it could not). The constructor waits
+        unless given ``wait=False``, so that several workers start side by side; any call waits first."""
+        if self._pending == "start":
+            self._pending = None
+            self._receive("start")
 
     def _receive(self, what: str) -> Any:
         try:
@@ -96,6 +104,7 @@ class WorldProcess:
         return result
 
     def _call(self, name: str, *args) -> Any:
+        self.wait_started()
         if self._pending is not None:
             raise WorldProcessError(f"call {name}() while a step of seed {self.seed} is in flight: recv_step() first")
         self._conn.send((name, args))
@@ -103,6 +112,7 @@ class WorldProcess:
 
     def send_step(self, action_index: np.ndarray) -> None:
         """Start :meth:`World.step` in the worker and return at once."""
+        self.wait_started()
         if self._pending is not None:
             raise WorldProcessError(f"send_step() twice without recv_step() (seed {self.seed})")
         self._conn.send(("step", (np.asarray(action_index),)))
@@ -139,6 +149,7 @@ class WorldProcess:
         if not self._proc.is_alive():
             return
         try:
+            self.wait_started()
             if self._pending is not None:
                 self.recv_step()
             self._call("close")

@@ -1,0 +1,49 @@
+"""World processes: a world in its own process answers as the same world in this one, several start side by side,
+and a world that cannot be built is reported with its seed and its error."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pursuit.world.scene import World
+from pursuit.world.textures import TextureConfig
+from pursuit.world.workers import WorldProcess, WorldProcessError
+
+
+def _same_step(a, b) -> None:
+    assert a.iteration == b.iteration
+    for name in ("fine", "coarse", "proprio"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_worlds_started_side_by_side_answer_as_worlds_in_this_process(make_small_config):
+    cfg = make_small_config()
+    workers = [WorldProcess(cfg, seed, wait=False) for seed in (3, 4)]  # both build while we wait for neither
+    try:
+        for worker in workers:
+            worker.wait_started()
+            worker.wait_started()  # a second wait returns at once
+        local = World(cfg, seed=3)
+        try:
+            first = workers[0].observe()
+            _same_step(first, local.observe())
+            for action in ([1, 9], [5, 5], [10, 0]):
+                _same_step(workers[0].step(np.array(action)), local.step(np.array(action)))
+        finally:
+            local.close()
+        assert not np.array_equal(workers[1].observe().fine, first.fine)  # the same iteration of its own seed's world
+    finally:
+        for worker in workers:
+            worker.close()
+
+
+def test_a_world_that_cannot_be_built_names_its_seed_and_error_and_an_unwaited_one_closes(make_small_config):
+    bad = replace(make_small_config(), textures=TextureConfig(source="folder", dir="/nonexistent/pursuit-textures"))
+    worker = WorldProcess(bad, 7, wait=False)
+    with pytest.raises(WorldProcessError, match=r"seed 7 failed during start(.|\n)*does not exist"):
+        worker.wait_started()
+    worker.close()
+    unwaited = WorldProcess(make_small_config(), 8, wait=False)
+    unwaited.close()  # waits for the start it never asked for, then stops the worker
+    assert not unwaited._proc.is_alive()
