@@ -147,7 +147,8 @@ def training_ops(backend: str, overrides: tuple[str, ...] = (), first: int = 20,
     """What one real training iteration dispatches (the loop of :func:`bench_loop`, one trial, recorded from after
     iteration ``first`` to after ``last``, so that no window's end and its diagnostics fall inside): per iteration,
     every GEMM shape with its count and this machine's best rate for it, ``gemm_limit_ms`` (their sum at those
-    rates), the other operators (``ops``, ``views``) and the bytes they pass, and ``floor_ms``: those operators at
+    rates), ``gemm_in_loop_ms`` and each shape's ``in_loop_gflops`` (the same GEMMs timed where they ran, in the loop:
+    what the caches the loop leaves cost them), the other operators (``ops``, ``views``) and the bytes they pass, and ``floor_ms``: those operators at
     this machine's least cost per operator plus their bytes at its in-cache bandwidth (:func:`op_floor_rates`), the
     time no eager implementation with these operators can beat (docs/speed.md, "The training iteration's limit")."""
     from collections import Counter
@@ -171,9 +172,11 @@ def training_ops(backend: str, overrides: tuple[str, ...] = (), first: int = 20,
     floor = op_floor_rates()
     counts = Counter(recorder.gemms)
     gemms = [{"shape": [g.batch, g.m, g.k, g.n], "layout": g.layout, "per_iteration": c / n, "mflop": g.flops / 1e6,
-              "best_gflops": gemm_rate(g)["best"]} for g, c in counts.most_common()]
+              "best_gflops": gemm_rate(g)["best"], "in_loop_gflops": g.flops * c / recorder.gemm_s[g] / 1e9}
+             for g, c in counts.most_common()]
     return {"gemms": gemms, "gemm_mflop": sum(g["mflop"] * g["per_iteration"] for g in gemms),
             "gemm_limit_ms": sum(g["mflop"] * g["per_iteration"] / g["best_gflops"] for g in gemms),
+            "gemm_in_loop_ms": sum(recorder.gemm_s.values()) / n * 1e3,
             "ops": recorder.n_ops / n, "views": recorder.n_views / n, "op_mbytes": recorder.bytes / n / 1e6, **floor,
             "floor_ms": (recorder.n_ops * floor["op_us"] + recorder.n_views * floor["view_us"]) / n / 1e3
             + recorder.bytes / n / floor["cache_gbps"] / 1e6}
@@ -368,9 +371,10 @@ def _format_training_ops(backend: str, row: dict) -> list[str]:
     lines = [f"training {backend}, per iteration: GEMMs {row['gemm_mflop']:.1f} MFLOP, limit {row['gemm_limit_ms']:.2f} "
              f"ms at each shape's best rate; {row['ops']:.0f} other operators ({row['op_mbytes']:.1f} MB) and "
              f"{row['views']:.0f} views, floor {row['floor_ms']:.2f} ms (at {row['op_us']:.2f} us per operator, "
-             f"{row['view_us']:.2f} per view, {row['cache_gbps']:.0f} GB/s in cache)"]
+             f"{row['view_us']:.2f} per view, {row['cache_gbps']:.0f} GB/s in cache); the GEMMs took "
+             f"{row['gemm_in_loop_ms']:.2f} ms in the loop"]
     lines += [f"    GEMM {'x'.join(map(str, g['shape']))} {g['layout']} x{g['per_iteration']:.2f}: {g['mflop']:.2f} MFLOP, "
-              f"best {g['best_gflops']:.1f} GFLOP/s" for g in row["gemms"]]
+              f"best {g['best_gflops']:.1f}, in the loop {g['in_loop_gflops']:.1f} GFLOP/s" for g in row["gemms"]]
     return lines
 
 

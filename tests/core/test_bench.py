@@ -87,6 +87,7 @@ def test_the_op_recorder_counts_gemms_views_and_the_bytes_of_the_other_operators
         y = (x @ x).t().contiguous() + 1  # a GEMM, a view, a copy (reads and writes 40 kB), an add (the same)
         y.add_(x)  # reads y and x, writes y
     assert [(g.batch, g.m, g.k, g.n) for g in recorder.gemms] == [(1, 100, 100, 100)]
+    assert list(recorder.gemm_s) == recorder.gemms and recorder.gemm_s[recorder.gemms[0]] > 0  # timed where it ran
     assert recorder.n_views == 1 and recorder.n_ops == 3
     assert recorder.bytes == (2 + 2 + 3) * 40_000
 
@@ -102,6 +103,9 @@ def test_training_ops_record_whole_iterations_and_set_the_training_limit():
     assert math.isclose(ops["gemm_limit_ms"], sum(g["mflop"] * g["per_iteration"] / g["best_gflops"]
                                                   for g in ops["gemms"]))
     assert ops["ops"] > 0 and ops["views"] > 0 and ops["op_mbytes"] > 0
+    # the same GEMMs timed in the loop: the total is their time per iteration, each shape's rate its share of it
+    in_loop_s = sum(g["mflop"] * g["per_iteration"] / g["in_loop_gflops"] for g in ops["gemms"])
+    assert math.isclose(ops["gemm_in_loop_ms"], in_loop_s) and all(g["in_loop_gflops"] > 0 for g in ops["gemms"])
     expected_floor = (ops["ops"] * ops["op_us"] + ops["views"] * ops["view_us"]) / 1e3 + ops["op_mbytes"] / ops["cache_gbps"]
     assert math.isclose(ops["floor_ms"], expected_floor)
     report = {"machine": {"matmul_encoder_shape_gflops": 100.0}, "world": {"pybullet": {"render_window_ms": 2.0}},

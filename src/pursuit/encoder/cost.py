@@ -119,16 +119,23 @@ class _GemmRecorder(TorchDispatchMode):
 
 
 class OpRecorder(_GemmRecorder):
-    """Records every matrix product as :class:`_GemmRecorder` does, and counts every other operator dispatched:
-    ``n_views`` metadata-only ones (views, which move no data) and ``n_ops`` others with ``bytes``, the sum of the
-    sizes of their tensor arguments and results (what they read and write, each tensor as often as it is passed)."""
+    """Records every matrix product as :class:`_GemmRecorder` does, with ``gemm_s``, the seconds each shape took where
+    it ran (a CPU product returns when done, so the clock around the call times it, with the caches as the run left
+    them), and counts every other operator dispatched: ``n_views`` metadata-only ones (views, which move no data) and
+    ``n_ops`` others with ``bytes``, the sum of the sizes of their tensor arguments and results (what they read and
+    write, each tensor as often as it is passed)."""
 
     def __init__(self) -> None:
         super().__init__()
         self.n_views = self.n_ops = self.bytes = 0
+        self.gemm_s: dict[Gemm, float] = {}
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        start = time.perf_counter()
         out = super().__torch_dispatch__(func, types, args, kwargs)
+        if func in _GEMM_FACTORS:
+            gemm = self.gemms[-1]
+            self.gemm_s[gemm] = self.gemm_s.get(gemm, 0.0) + time.perf_counter() - start
         if func.is_view or func is torch.ops.aten._unsafe_view.default:  # the latter a reshape's view, untagged
             self.n_views += 1
         elif func not in _GEMM_FACTORS:

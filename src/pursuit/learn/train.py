@@ -15,7 +15,6 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -285,21 +284,16 @@ def check_batchable(cfgs: list[RunConfig]) -> None:
 
 
 def _make_worlds(cfgs: list[RunConfig], world_processes: bool) -> list:
-    """One world per trial, in this process or each in its own (all started before any is waited for, so that
-    they start side by side); closes those made if one cannot be made."""
+    """One world per trial, in this process or each in its own (started side by side); closes those made if one
+    cannot be made."""
     if world_processes:
-        from pursuit.world.workers import WorldProcess
+        from pursuit.world.workers import start_world_processes
 
-        make = partial(WorldProcess, wait=False)
-    else:
-        make = World
+        return start_world_processes([(c.world, c.seed) for c in cfgs])
     worlds = []
     try:
         for c in cfgs:
-            worlds.append(make(c.world, seed=c.seed))
-        for world in worlds:
-            if world_processes:
-                world.wait_started()
+            worlds.append(World(c.world, seed=c.seed))
     except BaseException:
         for world in worlds:
             world.close()

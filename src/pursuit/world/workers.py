@@ -161,4 +161,19 @@ class WorldProcess:
         self._conn.close()
 
 
-__all__ = ["WorldProcess", "WorldProcessError"]
+def start_world_processes(specs: list[tuple[WorldConfig, int]]) -> list[WorldProcess]:
+    """One :class:`WorldProcess` per (cfg, seed), all started before any is waited for, so that the worlds build
+    side by side; if one cannot start, all are closed and its error is raised."""
+    workers: list[WorldProcess] = []
+    try:
+        workers.extend(WorldProcess(cfg, seed, wait=False) for cfg, seed in specs)
+        for worker in workers:
+            worker.wait_started()
+    except BaseException:
+        for worker in workers:
+            worker.close()
+        raise
+    return workers
+
+
+__all__ = ["WorldProcess", "WorldProcessError", "start_world_processes"]

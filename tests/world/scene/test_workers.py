@@ -1,6 +1,7 @@
 """World processes: a world in its own process answers as the same world in this one, several start side by side,
 and a world that cannot be built is reported with its seed and its error."""
 
+import multiprocessing as mp
 from dataclasses import replace
 
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 from pursuit.world.scene import World
 from pursuit.world.textures import TextureConfig
-from pursuit.world.workers import WorldProcess, WorldProcessError
+from pursuit.world.workers import WorldProcess, WorldProcessError, start_world_processes
 
 
 def _same_step(a, b) -> None:
@@ -19,11 +20,9 @@ def _same_step(a, b) -> None:
 
 def test_worlds_started_side_by_side_answer_as_worlds_in_this_process(make_small_config):
     cfg = make_small_config()
-    workers = [WorldProcess(cfg, seed, wait=False) for seed in (3, 4)]  # both build while we wait for neither
+    workers = start_world_processes([(cfg, 3), (cfg, 4)])  # both build while we wait for neither
     try:
-        for worker in workers:
-            worker.wait_started()
-            worker.wait_started()  # a second wait returns at once
+        workers[0].wait_started()  # a second wait returns at once
         local = World(cfg, seed=3)
         try:
             first = workers[0].observe()
@@ -40,10 +39,9 @@ def test_worlds_started_side_by_side_answer_as_worlds_in_this_process(make_small
 
 def test_a_world_that_cannot_be_built_names_its_seed_and_error_and_an_unwaited_one_closes(make_small_config):
     bad = replace(make_small_config(), textures=TextureConfig(source="folder", dir="/nonexistent/pursuit-textures"))
-    worker = WorldProcess(bad, 7, wait=False)
     with pytest.raises(WorldProcessError, match=r"seed 7 failed during start(.|\n)*does not exist"):
-        worker.wait_started()
-    worker.close()
+        start_world_processes([(make_small_config(), 6), (bad, 7)])
+    assert not [p for p in mp.active_children() if p.name in ("world-6", "world-7")]  # the good one closed too
     unwaited = WorldProcess(make_small_config(), 8, wait=False)
     unwaited.close()  # waits for the start it never asked for, then stops the worker
     assert not unwaited._proc.is_alive()
