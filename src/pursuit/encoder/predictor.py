@@ -42,7 +42,8 @@ class PredictorState:
     """Learned parameters of all S x N networks (checkpointable: plain tensors).
 
     Attributes:
-        w1: (S, N, I=12, H=25) input -> hidden weights.
+        w1: (S, N, I=12, H=25) input -> hidden weights, held in (S, I, N, H) memory order (a permuted view, see
+            :func:`hidden_weights_layout`) so that the forward pass multiplies it as one GEMM per scale, no copy.
         b1: (S, N, H) hidden biases.
         w2: (S, N, H, 4) hidden -> output weights.
         b2: (S, N, 4) output biases; identity [1, 0, 0, 1] at init, so M starts as "no image motion".
@@ -77,13 +78,31 @@ def init_predictor(
     """
     s, n, i, h = n_scales, n_nodes, cfg.n_inputs, cfg.n_hidden
     kw = dict(generator=gen, device=device, dtype=torch.float32)
-    w1 = (torch.rand(s, n, i, h, **kw) * 2 - 1) * cfg.init_hidden_scale
+    w1 = hidden_weights_layout((torch.rand(s, n, i, h, **kw) * 2 - 1) * cfg.init_hidden_scale)
     w2 = (torch.rand(s, n, h, 4, **kw) * 2 - 1) * cfg.init_out_scale
     b2 = torch.tensor(_IDENTITY_2X2, device=device).expand(s, n, 4).clone()
     return PredictorState(
         w1=w1, b1=torch.zeros(s, n, h, device=device), w2=w2, b2=b2,
         step=torch.zeros(s, dtype=torch.int64, device=device),
     )
+
+
+def hidden_weights_layout(w1: Tensor) -> Tensor:
+    """w1 (S,N,I,H) with the same values, held in (S,I,N,H) memory order (a permuted view of a contiguous tensor).
+
+    The forward pass contracts the I axis for all N·H hidden units of a scale at once; in this order that is a GEMM
+    on a view, where the (S,N,I,H) order made einsum copy the 600 kB of weights every step (docs/speed.md, "The
+    predictor's hidden weights"). The SGD step's addcmul keeps the order; a w1 in any other order gives the same
+    results, only slower."""
+    return w1.permute(0, 2, 1, 3).contiguous().permute(0, 2, 1, 3)
+
+
+def _hidden_input(u: Tensor, w1: Tensor) -> Tensor:
+    """Σ_i u_i w1[s,n,i,h]: u (B,S,I), w1 (S,N,I,H) -> (B,S,N,H), one (B x I)(I x N·H) GEMM per scale."""
+    b, s = u.shape[:2]
+    n, h = w1.shape[1], w1.shape[3]
+    weights = w1.permute(0, 2, 1, 3).reshape(s, -1, n * h)  # a view in the layout of hidden_weights_layout
+    return torch.bmm(u.transpose(0, 1), weights).view(s, b, n, h).transpose(0, 1)
 
 
 def _apply_2x2(m: Tensor, v: Tensor, v_swapped: Tensor) -> Tensor:
@@ -108,7 +127,7 @@ def forward(state: PredictorState, p_prev: Tensor, u: Tensor) -> PredictorForwar
         u: (B, I) normalised proprioceptive input at t, or (B, S, I) one per scale (independent trials along S).
     """
     u = per_scale_input(u, state.w1.shape[0])
-    hidden = torch.tanh(torch.einsum("bsi,snih->bsnh", u, state.w1) + state.b1)  # (B,S,N,H)
+    hidden = torch.tanh(_hidden_input(u, state.w1) + state.b1)  # (B,S,N,H)
     out = torch.einsum("bsnh,snho->bsno", hidden, state.w2) + state.b2  # (B,S,N,4)
     mat = out.unflatten(-1, (2, 2))  # (B,S,N,2,2), row-major [[alpha, beta], [gamma, delta]]
     swapped = p_prev.roll(1, -1)  # roll is the swap of a size-2 axis, faster than flip; once for forward and update
@@ -194,7 +213,7 @@ def update_predictor(
         w1 = torch.addcmul(state.w1, u[0, :, None, :, None], step_pre[0, :, :, None, :], value=-1)
     else:
         w2 = state.w2 - torch.einsum("bsnh,bsno->snho", fwd.hidden, step_out)
-        w1 = state.w1 - torch.einsum("bsi,bsnh->snih", u, step_pre)
+        w1 = state.w1 - torch.einsum("bsi,bsnh->sinh", u, step_pre).permute(0, 2, 1, 3)  # w1's memory order
     new = [w1, b1, w2, b2]
     if not bool(learns.all()):  # a scale with no sample keeps its exact parameters (the step there is not 0·finite)
         old = [state.w1, state.b1, state.w2, state.b2]
@@ -245,6 +264,7 @@ def predictor_flops(n_scales: int, n_nodes: int, n_patches: int, n_inputs: int =
 
 
 __all__ = [
-    "PredictorConfig", "PredictorForward", "PredictorState", "cosine", "forward", "init_predictor", "predict",
+    "PredictorConfig", "PredictorForward", "PredictorState", "cosine", "forward", "hidden_weights_layout",
+    "init_predictor", "predict",
     "prediction_gain", "predictor_flops", "update_predictor",
 ]

@@ -125,3 +125,26 @@ def test_the_prediction_gain_is_its_first_form_bit_for_bit():
         m = mask.to(gain.dtype)
         assert torch.equal(pr.prediction_gain(p_hat, p_prev, p, mask), (gain * m).sum(0) / m.sum(0).clamp_min(1.0))
         assert torch.equal(pr.cosine(p_hat, p), first_cosine(p_hat, p))
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_the_hidden_weights_keep_their_memory_order_and_any_order_gives_the_same_step(n_envs):
+    """w1 is held in (S,I,N,H) memory order (a GEMM on a view in the forward pass); the SGD step keeps that order,
+    and a w1 in plain (S,N,I,H) order, as older checkpoints hold it, gives the same prediction and step bit for bit."""
+    g = torch.Generator().manual_seed(3)
+    cfg = pr.PredictorConfig(init_out_scale=0.1)
+    st = pr.init_predictor(cfg, 2, 6, g)
+    assert st.w1.permute(0, 2, 1, 3).is_contiguous()  # (S,I,N,H) in memory
+    plain = replace(st, w1=st.w1.contiguous())
+    p_prev = torch.randn(n_envs, 2, 5, 6, 2, generator=g)
+    p, u = p_prev + 0.1 * torch.randn(p_prev.shape, generator=g), torch.randn(n_envs, 12, generator=g)
+    reference = torch.einsum("bsi,snih->bsnh", pr.per_scale_input(u, 2), st.w1)
+    steps = []
+    for state in (st, plain):
+        fwd = pr.forward(state, p_prev, u)
+        assert torch.equal(pr._hidden_input(pr.per_scale_input(u, 2), state.w1), reference)
+        steps.append((fwd.p_hat, pr.update_predictor(cfg, state, fwd, p_prev, p, u)))
+    assert torch.equal(steps[0][0], steps[1][0])
+    for k in ("w1", "b1", "w2", "b2"):
+        assert torch.equal(getattr(steps[0][1], k), getattr(steps[1][1], k)), k
+    assert steps[0][1].w1.stride() == st.w1.stride()  # the step keeps the order
