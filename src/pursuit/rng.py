@@ -16,8 +16,8 @@ if TYPE_CHECKING:
     import torch
 
 # torch is imported where a torch stream is made, not here: the world layer needs only NumPy streams, and a world
-# process (pursuit.world.workers) that never imports torch starts about 1.5 s sooner (docs/speed.md, "The suite at
-# stop 39")
+# process (pursuit.world.workers) that never imports torch starts about 1.5 s sooner (docs/speed.md, "A world process
+# that never imports torch")
 
 
 def stream_key(name: str) -> list[int]:

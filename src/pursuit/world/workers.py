@@ -120,6 +120,7 @@ class WorldProcess:
 
     def recv_step(self) -> WorldStep:
         """Wait for the step started by :meth:`send_step`."""
+        self.wait_started()
         if self._pending is None:
             raise WorldProcessError(f"recv_step() without send_step() (seed {self.seed})")
         self._pending = None
@@ -127,7 +128,7 @@ class WorldProcess:
 
     @property
     def in_flight(self) -> bool:
-        return self._pending is not None
+        return self._pending == "step"
 
     def step(self, action_index: np.ndarray) -> WorldStep:
         self.send_step(action_index)

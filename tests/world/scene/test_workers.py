@@ -43,5 +43,12 @@ def test_a_world_that_cannot_be_built_names_its_seed_and_error_and_an_unwaited_o
         start_world_processes([(make_small_config(), 6), (bad, 7)])
     assert not [p for p in mp.active_children() if p.name in ("world-6", "world-7")]  # the good one closed too
     unwaited = WorldProcess(make_small_config(), 8, wait=False)
+    assert not unwaited.in_flight  # starting is not a step in flight
     unwaited.close()  # waits for the start it never asked for, then stops the worker
     assert not unwaited._proc.is_alive()
+    starting = WorldProcess(make_small_config(), 9, wait=False)
+    try:
+        with pytest.raises(WorldProcessError, match=r"recv_step\(\) without send_step\(\) \(seed 9\)"):
+            starting.recv_step()  # the start's answer is not taken for a step's
+    finally:
+        starting.close()
