@@ -84,7 +84,8 @@ class Stage2State:
         gassom: bases (S,M,D,2), transitions (S,M,M), learning-step counter.
         belief: (B,S,P,M) HMM filtering posteriors per patch stream.
         fresh: (B,S) bool, streams just reset: the next step uses the flat prior and skips learning.
-        cov: (S,D,D) float64 sum of y yᵀ over the burn-in samples.
+        cov: (S,D,D) float64 sum of y yᵀ over the burn-in samples; an empty tensor once the whitener is made from
+            it (the sums are spent then, and at D = 1024 they were 17 MB of every later checkpoint's 38).
         cov_count: (S,) int64 number of burn-in samples summed per scale.
         in_map: (S,R,D) fixed input map A with x2 = r·A, or an empty tensor for x2 = r (R = D).
         whitener: (S,R,D) float32 A·C·W, with C the centring and W the symmetric whitening matrix, applied as
@@ -260,7 +261,8 @@ def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, keep: Tensor) -> Stag
         w, top = whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim, input_span(cfg, st.in_map))
         if cfg.center:
             w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
-        new = replace(new, whitener=w if st.in_map.numel() == 0 else st.in_map @ w)  # (S,R,D) or (S,R,k)
+        new = replace(new, whitener=w if st.in_map.numel() == 0 else st.in_map @ w,  # (S,R,D) or (S,R,k)
+                      cov=torch.zeros(0, dtype=cov.dtype, device=cov.device))
         if cfg.pca_dim:
             new = replace(new, gassom=restrict_bases(st.gassom, top), lift=top)
     return new

@@ -91,10 +91,16 @@ def test_folded_whitening_is_exact():
     a_map = torch.randn(2, 12, 20, generator=g, dtype=torch.float32)
     cfg = s2.Stage2Config(n_nodes=4, warmup_it=0, burnin_it=3, belief_reset_it=0)
     st = s2.init_stage2(cfg, 2, 20, 2, g, n_patches=5, in_map=a_map)
-    for _ in range(4):
+    for _ in range(2):  # the first step is fresh (no sample), the second the burn-in's first
         _, st = s2.stage2_step(cfg, st, torch.randn(2, 2, 5, 12, generator=g))
+    last = torch.randn(2, 2, 5, 12, generator=g)  # the burn-in's last step: W is made from the sums with it
+    y = s2.prepare_input(st, last, whitened=False, center=cfg.center).transpose(0, 1).flatten(1, 2).double()
+    cov, count = st.cov + y.transpose(1, 2) @ y, st.cov_count + 2 * 5
+    for step in (last, torch.randn(2, 2, 5, 12, generator=g)):
+        _, st = s2.stage2_step(cfg, st, step)
+    assert st.cov.numel() == 0 and st.cov_count.tolist() == count.tolist()  # the spent sums are not carried on
     r = torch.randn(2, 2, 5, 12, generator=g)
-    w, _ = s2.whitening_matrix(st.cov, st.cov_count, cfg.whiten_eps)
+    w, _ = s2.whitening_matrix(cov, count, cfg.whiten_eps)
     ref = gs.normalise(r @ a_map[None]) @ w[None]  # W symmetric
     ref = ref / ref.norm(dim=-1, keepdim=True)
     assert torch.allclose(s2.prepare_input(st, r, whitened=True), ref, atol=1e-4)

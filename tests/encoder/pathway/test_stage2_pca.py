@@ -49,24 +49,37 @@ def test_at_the_full_dimension_it_is_the_full_form_rotated():
     assert full.lift.numel() == 0
 
 
+def _burnin_sums(cfg: s2.Stage2Config, inputs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The burn-in's sums Σ y yᵀ (S,D,D) and counts (S,), recomputed from its inputs (the state drops them once the
+    whitener is made): the steps after the warm-up's, y = normalise(r·A) centred, every stream kept."""
+    st = _state(cfg)
+    steps = inputs[cfg.warmup_it:cfg.warmup_it + cfg.burnin_it]
+    y = torch.cat([s2.prepare_input(st, r, whitened=False, center=cfg.center) for r in steps], dim=2)
+    y = y.transpose(0, 1).flatten(1, 2).double()  # (S, steps·P, D)
+    return y.transpose(1, 2) @ y, torch.full((y.shape[0],), y.shape[1])
+
+
 def test_below_the_full_dimension_the_input_is_the_whitened_input_on_the_top_directions():
     k = 5
     cfg = s2.Stage2Config(**BASE, pca_dim=k)
-    _, st = _run(cfg, _inputs(7))
+    inputs = _inputs(7)
+    _, st = _run(cfg, inputs)
+    cov, count = _burnin_sums(cfg, inputs)
+    assert st.cov.numel() == 0 and st.cov_count.tolist() == count.tolist()
     assert s2.phase(cfg, st) == "learn"
     assert st.whitener.shape == (2, R, k) and st.gassom.bases.shape == (2, 4, k, 2) and st.lift.shape == (2, D, k)
     assert torch.allclose(st.lift.transpose(-1, -2) @ st.lift, torch.eye(k).expand(2, k, k), atol=1e-5)
     r = _inputs(1, seed=9)[0]
-    w_full, top = s2.whitening_matrix(st.cov, st.cov_count, cfg.whiten_eps)[0], st.lift
+    w_full, top = s2.whitening_matrix(cov, count, cfg.whiten_eps)[0], st.lift
     ref = gs.normalise(r @ st.in_map[None]) @ w_full[None]  # the full form's W·y (W symmetric)
     ref = ref @ top @ top.transpose(-1, -2)  # projected on the top-k directions
     ref = ref / ref.norm(dim=-1, keepdim=True)
     z = s2.prepare_input(st, r, whitened=True)  # (1,2,P,k)
     assert torch.allclose(z @ top.transpose(-1, -2)[None], ref, atol=1e-4)
     # the eigenvalues come largest first: the first coordinate carries the most of the burn-in's variance
-    lam = torch.linalg.eigvalsh(st.cov / st.cov_count[:, None, None])
-    assert torch.allclose((top.double().transpose(-1, -2) @ st.cov @ top.double()).diagonal(dim1=-2, dim2=-1)
-                          / st.cov_count[:, None], lam.flip(-1)[:, :k], rtol=1e-3)
+    lam = torch.linalg.eigvalsh(cov / count[:, None, None])
+    assert torch.allclose((top.double().transpose(-1, -2) @ cov @ top.double()).diagonal(dim1=-2, dim2=-1)
+                          / count[:, None], lam.flip(-1)[:, :k], rtol=1e-3)
 
 
 def test_it_learns_in_k_dimensions_and_keeps_orthonormal_bases():
