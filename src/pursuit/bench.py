@@ -147,10 +147,11 @@ def training_ops(backend: str, overrides: tuple[str, ...] = (), first: int = 20,
     """What one real training iteration dispatches (the loop of :func:`bench_loop`, one trial, recorded from after
     iteration ``first`` to after ``last``, so that no window's end and its diagnostics fall inside): per iteration,
     every GEMM shape with its count and this machine's best rate for it, ``gemm_limit_ms`` (their sum at those
-    rates), ``gemm_in_loop_ms`` and each shape's ``in_loop_gflops`` (the same GEMMs timed where they ran, in the loop:
-    what the caches the loop leaves cost them), the other operators (``ops``, ``views``) and the bytes they pass, and ``floor_ms``: those operators at
-    this machine's least cost per operator plus their bytes at its in-cache bandwidth (:func:`op_floor_rates`), the
-    time no eager implementation with these operators can beat (docs/speed.md, "The training iteration's limit")."""
+    rates), ``gemm_in_loop_ms`` and each shape's ``in_loop_gflops`` (the same GEMMs timed where they ran, in the
+    loop: what the caches the loop leaves cost them), the other operators (``ops``, ``views``) and the bytes they
+    pass, and ``floor_ms``: those operators at this machine's least cost per operator plus their bytes at its
+    in-cache bandwidth (:func:`op_floor_rates`), the time no eager implementation with these operators can beat
+    (docs/speed.md, "The training iteration's limit")."""
     from collections import Counter
 
     from pursuit.encoder.cost import OpRecorder, gemm_rate, op_floor_rates

@@ -111,11 +111,16 @@ class _GemmRecorder(TorchDispatchMode):
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         if func in _GEMM_FACTORS:
-            i, j = _GEMM_FACTORS[func]
-            a, b = args[i], args[j]
-            batch = a.shape[0] if a.dim() == 3 else 1
-            self.gemms.append(Gemm(batch, a.shape[-2], a.shape[-1], b.shape[-1], a.stride(), b.stride()))
+            self.gemms.append(_gemm_of(func, args))
         return func(*args, **(kwargs or {}))
+
+
+def _gemm_of(func, args) -> Gemm:
+    """The :class:`Gemm` that a dispatched matrix product ``func(*args)`` runs."""
+    i, j = _GEMM_FACTORS[func]
+    a, b = args[i], args[j]
+    batch = a.shape[0] if a.dim() == 3 else 1
+    return Gemm(batch, a.shape[-2], a.shape[-1], b.shape[-1], a.stride(), b.stride())
 
 
 class OpRecorder(_GemmRecorder):
@@ -131,14 +136,17 @@ class OpRecorder(_GemmRecorder):
         self.gemm_s: dict[Gemm, float] = {}
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        start = time.perf_counter()
-        out = super().__torch_dispatch__(func, types, args, kwargs)
-        if func in _GEMM_FACTORS:
-            gemm = self.gemms[-1]
+        if func in _GEMM_FACTORS:  # the clock around the product alone, not around this recorder's own work
+            gemm = _gemm_of(func, args)
+            self.gemms.append(gemm)
+            start = time.perf_counter()
+            out = func(*args, **(kwargs or {}))
             self.gemm_s[gemm] = self.gemm_s.get(gemm, 0.0) + time.perf_counter() - start
+            return out
+        out = func(*args, **(kwargs or {}))
         if func.is_view or func is torch.ops.aten._unsafe_view.default:  # the latter a reshape's view, untagged
             self.n_views += 1
-        elif func not in _GEMM_FACTORS:
+        else:
             self.n_ops += 1
             leaves = tree_leaves((args, kwargs, out))
             self.bytes += sum(min(t.numel() * t.element_size(), t.untyped_storage().nbytes())

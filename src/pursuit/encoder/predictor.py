@@ -92,8 +92,8 @@ def hidden_weights_layout(w1: Tensor) -> Tensor:
 
     The forward pass contracts the I axis for all N·H hidden units of a scale at once; in this order that is a GEMM
     on a view, where the (S,N,I,H) order made einsum copy the 600 kB of weights every step (docs/speed.md, "The
-    predictor's hidden weights in GEMM order"). The SGD step's addcmul keeps the order; a w1 in any other order gives the same
-    results, only slower."""
+    predictor's hidden weights in GEMM order"). The SGD step's addcmul keeps the order; a w1 in any other order
+    gives the same results, only slower."""
     return w1.permute(0, 2, 1, 3).contiguous().permute(0, 2, 1, 3)
 
 
