@@ -26,6 +26,7 @@ SHORT = [
 ]
 _PAPER = RunConfig().learner  # the defaults are the paper's sizes
 PAPER_SIZE = (f"learner.encoder.stage2.n_nodes={_PAPER.encoder.stage2.n_nodes}",
+              f"learner.encoder.stage2.pca_dim={_PAPER.encoder.stage2.pca_dim}",
               f"learner.encoder.sparse.n_atoms={_PAPER.encoder.sparse.n_atoms}",
               f"learner.controller.actor.n_visual={_PAPER.controller.actor.n_visual}")
 
@@ -49,9 +50,9 @@ def uninterrupted(tmp_path_factory):
     return get
 
 
-@pytest.mark.parametrize("extra", [PAPER_SIZE, ("learner.visual_norm.whiten_every=25",), ("learner.encoder.stage2.pca_dim=64",),
+@pytest.mark.parametrize("extra", [PAPER_SIZE, ("learner.visual_norm.whiten_every=25",), ("learner.encoder.stage2.pca_dim=0",),
                                    ("learner.controller.actor_rule=expected",)],
-                         ids=["paper_size", "whiten_often", "stage2_pca", "expected_rule"])
+                         ids=["paper_size", "whiten_often", "stage2_full_form", "expected_rule"])
 def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterrupted, learner_diff, run_metrics):
     """Killed between checkpoints and resumed: the same metrics and final state, bit for bit (also with the whitener
     recomputed several times on either side of the kill)."""

@@ -87,12 +87,14 @@ class StudyConfig(Validated):
             raise ConfigError("architectures must include 'predictive' (the ablation compares against it)")
 
 
-#: a tiny learner for checks of the code paths, not of the model: a 4 x 4 stage-2 lattice per scale (or 16 atoms;
-#: φ_v 32-d) and two small dead-leaves textures (5.2 texels per degree). The smoke preset and the tests' short runs
-#: use it; at the paper's sizes the smoke study was the test suite's largest single cost (docs/speed.md, "The smoke
-#: study's tiny learner")
+#: a tiny learner for checks of the code paths, not of the model: a 4 x 4 stage-2 lattice per scale on a 32-d
+#: PCA-reduced whitened input (or 16 atoms; φ_v 32-d) and two small dead-leaves textures (5.2 texels per degree). The
+#: smoke preset and the tests' short runs use it; at the paper's sizes the smoke study was the test suite's largest
+#: single cost (docs/speed.md, "The smoke study's tiny learner"), and the 32-d input takes a quarter off a short run
+#: (docs/speed.md, "Stop 40")
 TINY_LEARNER: tuple[str, ...] = (
-    "learner.encoder.stage2.n_nodes=16", "learner.encoder.sparse.n_atoms=16", "learner.controller.actor.n_visual=32",
+    "learner.encoder.stage2.n_nodes=16", "learner.encoder.stage2.pca_dim=32", "learner.encoder.sparse.n_atoms=16",
+    "learner.controller.actor.n_visual=32",
     'world.textures.source="dead_leaves"', "world.textures.n_dead_leaves=2", "world.textures.size_px=[712, 474]",
 )
 
