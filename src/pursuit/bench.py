@@ -207,7 +207,7 @@ def _add_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
 
 def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str, overrides: tuple[str, ...],
                   start_event, queue) -> None:
-    """One trial of the "processes" mode of :func:`bench_trials` (a spawned process, one torch thread)."""
+    """One trial of the "processes" mode of :func:`bench_trials` (a worker process, one torch thread)."""
     start_event.wait()
     queue.put(bench_loop(backend, [seed], n_steps, stage2_form=form, device=device, overrides=overrides))
 
@@ -284,18 +284,19 @@ def bench_trials(backend: str, n_trials: int, n_steps: int = 100, forms: tuple[s
     """ms per trial-iteration with ``n_trials`` independent trials at once, in three ways, beside one trial alone
     (one process, one torch thread), all through the real training loop (:func:`bench_loop`, with ``overrides``):
 
-    * ``processes``: one spawned process per trial, one torch thread each (how ``pursuit reproduce`` runs a study);
+    * ``processes``: one process per trial, one torch thread each (how ``pursuit reproduce`` runs a study);
     * ``batched``: all trials in one process, learners batched, worlds in the process, torch threads = cores;
     * ``batched_world_processes``: all trials in one process, every world in its own worker process, the trials
       in two learner groups that take turns, so one group's worlds render while the other group computes.
       ``world_hidden`` is the share of the worlds' work (trials × the single trial's world time) that this
       process did not wait for.
     """
-    import multiprocessing as mp
     import os
 
+    from pursuit.processes import forkserver_context
+
     cores = os.cpu_count() or 1
-    ctx = mp.get_context("spawn")
+    ctx = forkserver_context(__name__, "pursuit.learn.train")  # what each trial's process runs
     out: dict = {"trials": n_trials, "cores": cores, "device": device}
     for form in forms:
         kw = dict(stage2_form=form, device=device, overrides=overrides)

@@ -11,10 +11,9 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
-from multiprocessing import get_context
 
 from pursuit.learn.stopping import on_stop_signals, training_active
-from pursuit.processes import die_with_parent
+from pursuit.processes import die_with_parent, forkserver_context
 
 log = logging.getLogger(__name__)
 Job = tuple[str, tuple]  # (name, args of the function)
@@ -82,7 +81,7 @@ def _single_threaded_env() -> None:
 
 def run_local(fn: Callable, jobs: Sequence[Job], workers: int, on_tick: Callable[[dict], None],
               tick_s: float = 5.0) -> dict[str, object]:
-    """Run ``fn(*args)`` for every job on a pool of ``workers`` spawned processes; returns results by name.
+    """Run ``fn(*args)`` for every job on a pool of ``workers`` processes; returns results by name.
 
     ``on_tick({"done": [...], "running": [...], "queued": [...]})`` is called when a job finishes and every
     ``tick_s`` seconds. The first failing job's exception is raised after the others finish or are cancelled.
@@ -93,7 +92,7 @@ def run_local(fn: Callable, jobs: Sequence[Job], workers: int, on_tick: Callable
     _single_threaded_env()
     results: dict[str, object] = {}
     order = [name for name, _ in jobs]
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_start)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=forkserver_context(fn.__module__), initializer=_worker_start)
     with _stop_on_signals() as stop:
         try:
             futures: dict = {}
