@@ -26,6 +26,7 @@ from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
 from pursuit.encoder import gassom
+from pursuit.encoder import whitening as wh
 from pursuit.encoder.diagnostics import mean_overlap
 from pursuit.encoder.geometry import orthonormalise
 from pursuit.encoder.reductions import argmax_last
@@ -84,8 +85,11 @@ class Stage2State:
         gassom: bases (S,M,D,2), transitions (S,M,M), learning-step counter.
         belief: (B,S,P,M) HMM filtering posteriors per patch stream.
         fresh: (B,S) bool, streams just reset: the next step uses the flat prior and skips learning.
-        cov: (S,D,D) float64 sum of y yᵀ over the burn-in samples; an empty tensor once the whitener is made from
-            it (the sums are spent then, and at D = 1024 they were 17 MB of every later checkpoint's 38).
+        cov: (S,D,D) float64 sum of y yᵀ over the burn-in samples, or with an input map of R < D rows the same
+            moments in its coordinates, Σ u uᵀ (S,R,R) with y = u·A·C (:mod:`pursuit.encoder.whitening`); an empty
+            tensor once the whitener is made from it (the sums are spent then, and at D = 1024 they were 17 MB of
+            every later checkpoint's 38). A checkpoint with D-coordinate sums beside an input map (written before
+            the R-coordinate sums) goes on in D coordinates.
         cov_count: (S,) int64 number of burn-in samples summed per scale.
         in_map: (S,R,D) fixed input map A with x2 = r·A, or an empty tensor for x2 = r (R = D).
         whitener: (S,R,D) float32 A·C·W, with C the centring and W the symmetric whitening matrix, applied as
@@ -135,10 +139,11 @@ def init_stage2(
     g = gassom.init_state(gassom_config(cfg, dim), n_scales, gen, device)
     m = cfg.n_nodes
     in_map = torch.zeros(0, device=device) if in_map is None else in_map.to(device=device, dtype=torch.float32)
+    n_sum = in_map.shape[1] if wh.sums_in_input(in_map, dim, cfg.pca_dim) else dim  # the burn-in's coordinates
     return Stage2State(
         gassom=g, belief=torch.full((batch, n_scales, n_patches, m), 1.0 / m, device=device),
         fresh=torch.ones(batch, n_scales, dtype=torch.bool, device=device),
-        cov=torch.zeros(n_scales, dim, dim, dtype=torch.float64, device=device),
+        cov=torch.zeros(n_scales, n_sum, n_sum, dtype=torch.float64, device=device),
         cov_count=torch.zeros(n_scales, dtype=torch.int64, device=device),
         in_map=in_map, whitener=torch.zeros(0, device=device),
         it=torch.zeros((), dtype=torch.int64, device=device),
@@ -152,53 +157,6 @@ def phase(cfg: Stage2Config, st: Stage2State) -> Literal["warmup", "burnin", "le
     if it < cfg.warmup_it:
         return "warmup"
     return "burnin" if (cfg.whiten and it < cfg.warmup_it + cfg.burnin_it) else "learn"
-
-
-def whitening_matrix(cov: Tensor, count: Tensor, eps: float, k: int = 0,
-                     span: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """W = V (Λ + eps·max Λ)^{-1/2} Vᵀ from summed second moments (S,D,D) and counts (S,) (docs/tuning.md §9.4 (1));
-    float32 (S,D,D). The overall scale of W is irrelevant: the whitened input is re-normalised to unit length.
-
-    With ``k`` > 0 the top-k principal directions only: W_k = V_k (Λ_k + eps·max Λ)^{-1/2} (S,D,k), whose
-    output z is the symmetric whitening's output in the coordinates of V_k: V_k·z = V_k V_kᵀ (W y).
-
-    ``span`` (S,D,Z) with orthonormal columns that contain every sample (Z < D; k ≤ Z): the eigenproblem is solved
-    in those Z dimensions, cov = Q (Qᵀ cov Q) Qᵀ with Q = ``span``, and the other D − Z eigenvalues are 0, so
-    W = Q P (Λ + f)^{-1/2} Pᵀ Qᵀ + f^{-1/2} (I − Q Qᵀ), f = eps·max Λ: the same W in (Z/D)³ of the eigensolver's
-    arithmetic (docs/speed.md, "The burn-in's eigenproblem in the input's span").
-    Returns (W, V_k (S,D,k) float32, or an empty tensor for k = 0).
-    """
-    c = cov / count.clamp_min(1).to(cov.dtype).reshape(-1, 1, 1)
-    if span is None:
-        lam, vec = torch.linalg.eigh(c)  # ascending eigenvalues
-    else:
-        q = span.to(c.dtype)
-        lam, rot = torch.linalg.eigh(q.transpose(-1, -2) @ c @ q)  # (S,Z), (S,Z,Z)
-        vec = q @ rot  # (S,D,Z): the eigenvectors of every non-zero eigenvalue
-    lam = lam.clamp_min(0.0)
-    floor = eps * lam.amax(-1, keepdim=True) + 1e-30
-    inv = (lam + floor).rsqrt()
-    if k:
-        top = vec[..., -k:].flip(-1)  # (S,D,k), the largest first
-        return (top * inv[..., -k:].flip(-1)[..., None, :]).to(torch.float32), top.to(torch.float32)
-    if span is None:
-        w = (vec * inv[..., None, :]) @ vec.transpose(-1, -2)
-    else:  # the D − Z directions outside the span have eigenvalue 0, so their weight is floor^{-1/2}
-        null = floor.rsqrt()  # (S,1)
-        w = (vec * (inv - null)[..., None, :]) @ vec.transpose(-1, -2)
-        w = w + null[..., None] * torch.eye(w.shape[-1], dtype=w.dtype, device=w.device)
-    return w.to(torch.float32), torch.zeros(0, device=cov.device)
-
-
-def input_span(cfg: Stage2Config, in_map: Tensor) -> Tensor | None:
-    """Orthonormal columns (S,D,R) that contain every burn-in sample y = normalise(C·x2), x2 = r·A, when the fixed
-    input map A (S,R,D) has fewer rows than columns (the predictive pathway's 612 × 1024, no prediction's 200 × 1024):
-    the row space of A·C, by a QR decomposition. None where it would not shrink the eigenproblem (no input map, R ≥ D,
-    or pca_dim above R)."""
-    if in_map.numel() == 0 or in_map.shape[1] >= in_map.shape[2] or cfg.pca_dim > in_map.shape[1]:
-        return None
-    ac = (in_map - in_map.mean(-1, keepdim=True)) if cfg.center else in_map  # row-form A·C
-    return torch.linalg.qr(ac.transpose(-1, -2).double()).Q
 
 
 def _apply(r: Tensor, mat: Tensor) -> Tensor:
@@ -220,10 +178,18 @@ def prepare_input(st: Stage2State, r: Tensor, whitened: bool, center: bool = Tru
     r·(A·C·W)/|r·(A·C·W)|.
     """
     if not whitened:
-        x2 = stage2_input(st, r)
-        return gassom.normalise(x2) if center else x2 / x2.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        return _unwhitened(st, r, center)[0]
     yw = _apply(r, st.whitener)  # a fresh tensor: normalise it in place (saves a (B,S,P,D) allocation and pass)
     return yw.div_(yw.norm(dim=-1, keepdim=True).clamp_min(1e-8))
+
+
+def _unwhitened(st: Stage2State, r: Tensor, center: bool) -> tuple[Tensor, Tensor]:
+    """y = normalise(x2) (B,S,P,D) (zero-mean first if ``center``) and the norm (B,S,P,1) it was divided by."""
+    x2 = stage2_input(st, r)
+    if center:
+        x2 = x2 - x2.mean(-1, keepdim=True)
+    norm = x2.norm(dim=-1, keepdim=True).clamp_min(1e-8)  # gassom.normalise's floor
+    return x2 / norm, norm
 
 
 def _filter(gcfg: gassom.GassomConfig, st: Stage2State, q: Tensor) -> tuple[Tensor, gassom.Prior | None]:
@@ -249,20 +215,28 @@ def _diagnostics(st: Stage2State, post: Tensor) -> tuple[Tensor, Tensor, Tensor]
     return entropy, switch, wins
 
 
-def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, keep: Tensor) -> Stage2State:
-    """Accumulate y yᵀ over the streams in ``keep`` (B,S) bool; freeze W at the last burn-in iteration."""
+def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, r: Tensor, norm: Tensor, keep: Tensor) -> Stage2State:
+    """Accumulate the second moments of the samples in the burn-in's coordinates over the streams in ``keep`` (B,S)
+    bool: u uᵀ of u = r/|r·A·C| (B,S,P,R) where ``st.cov`` is (S,R,R), else y yᵀ of y (B,S,P,D) (``norm`` is
+    |r·A·C|, :func:`_unwhitened`); freeze the whitener at the last burn-in iteration."""
     cov, count = st.cov, st.cov_count
+    in_r = cov.shape[-1] == r.shape[-1] != y.shape[-1]
+    x = r / norm if in_r else y
     if bool(keep.any()):
         # dropped streams become zero rows, which add exactly 0 to every scale's sum
-        yk = (y if bool(keep.all()) else y * keep[:, :, None, None]).transpose(0, 1).flatten(1, 2).double()  # (S,BP,D)
-        cov, count = cov + yk.transpose(1, 2) @ yk, count + keep.sum(0) * y.shape[2]
+        xk = (x if bool(keep.all()) else x * keep[:, :, None, None]).transpose(0, 1).flatten(1, 2).double()  # (S,BP,·)
+        cov, count = cov + xk.transpose(1, 2) @ xk, count + keep.sum(0) * y.shape[2]
     new = replace(st, cov=cov, cov_count=count)
     if int(st.it) + 1 == cfg.warmup_it + cfg.burnin_it and bool((count > 0).all()):
-        w, top = whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim, input_span(cfg, st.in_map))
-        if cfg.center:
-            w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
-        new = replace(new, whitener=w if st.in_map.numel() == 0 else st.in_map @ w,  # (S,R,D) or (S,R,k)
-                      cov=torch.zeros(0, dtype=cov.dtype, device=cov.device))
+        if in_r:
+            w, top = wh.folded_whitener(cov, count, cfg.whiten_eps, cfg.pca_dim, wh.folded_map(st.in_map, cfg.center))
+        else:
+            span = wh.input_span(st.in_map, cfg.center, cfg.pca_dim)
+            w, top = wh.whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim, span)
+            if cfg.center:
+                w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
+            w = w if st.in_map.numel() == 0 else st.in_map @ w
+        new = replace(new, whitener=w, cov=torch.zeros(0, dtype=cov.dtype, device=cov.device))  # (S,R,D) or (S,R,k)
         if cfg.pca_dim:
             new = replace(new, gassom=restrict_bases(st.gassom, top), lift=top)
     return new
@@ -306,7 +280,10 @@ def stage2_encode(
     the state :func:`stage2_step` returns."""
     ph = phase(cfg, st)
     gcfg = gassom_config(cfg, st.gassom.bases.shape[2])
-    y = prepare_input(st, r, whitened=cfg.whiten and ph == "learn", center=cfg.center)
+    if ph == "burnin":
+        y, norm = _unwhitened(st, r, cfg.center)
+    else:
+        y = prepare_input(st, r, whitened=cfg.whiten and ph == "learn", center=cfg.center)
     proj = gassom.project(st.gassom, y)
     q = gassom.energy(proj)
     post, prior = _filter(gcfg, st, q)
@@ -316,7 +293,7 @@ def stage2_encode(
         new = st
         keep = ~st.fresh if learn_mask is None else (~st.fresh) & _per_scale(learn_mask, st.fresh.shape[1])
         if ph == "burnin":
-            new = _burnin(cfg, st, y, keep)
+            new = _burnin(cfg, st, y, r, norm, keep)
         elif ph == "learn" and cfg.learn and bool(keep.any()):
             new = replace(st, gassom=_learn(gcfg, st, y, proj, post, keep, prior, q))
         it = st.it + 1
@@ -393,5 +370,5 @@ def stage2_flops(n_scales: int, n_patches: int, dim: int, n_nodes: int, whitened
 __all__ = [
     "Stage2Config", "Stage2Output", "Stage2State", "gassom_config", "init_stage2", "phase", "prepare_input",
     "reset_streams", "reset_window", "restrict_bases", "stage2_encode", "stage2_flops", "stage2_input", "stage2_report",
-    "input_span", "stage2_step", "whitening_matrix",
+    "stage2_step",
 ]

@@ -7,6 +7,7 @@ import torch
 
 from pursuit.encoder import gassom as gs
 from pursuit.encoder import stage2 as s2
+from pursuit.encoder import whitening as wh
 from pursuit.encoder.diagnostics import mean_overlap
 from pursuit.encoder.patches import extract_patches
 
@@ -69,38 +70,72 @@ def test_the_eigenproblem_in_the_input_span_gives_the_full_whitening(center):
     x2 = torch.randn(s, n, r_dim, generator=g) @ a_map
     y = gs.normalise(x2) if center else x2 / x2.norm(dim=-1, keepdim=True)
     cov, count = (y.double().transpose(1, 2) @ y.double()), torch.full((s,), n)
-    span = s2.input_span(cfg, a_map)
+    span = wh.input_span(a_map, cfg.center, cfg.pca_dim)
     assert span.shape == (s, d, r_dim)
-    full, _ = s2.whitening_matrix(cov, count, cfg.whiten_eps)
-    reduced, _ = s2.whitening_matrix(cov, count, cfg.whiten_eps, span=span)
+    full, _ = wh.whitening_matrix(cov, count, cfg.whiten_eps)
+    reduced, _ = wh.whitening_matrix(cov, count, cfg.whiten_eps, span=span)
     assert torch.allclose(reduced, full, rtol=1e-4, atol=1e-4 * float(full.abs().max()))
     k = 4
-    w_full, top_full = s2.whitening_matrix(cov, count, cfg.whiten_eps, k)
-    w_red, top_red = s2.whitening_matrix(cov, count, cfg.whiten_eps, k, span=s2.input_span(replace(cfg, pca_dim=k), a_map))
+    w_full, top_full = wh.whitening_matrix(cov, count, cfg.whiten_eps, k)
+    w_red, top_red = wh.whitening_matrix(cov, count, cfg.whiten_eps, k, span=wh.input_span(a_map, cfg.center, k))
     # the same directions with the same weights; each eigenvector's sign is arbitrary
     assert torch.allclose(top_red @ top_red.transpose(-1, -2), top_full @ top_full.transpose(-1, -2), atol=1e-4)
     assert torch.allclose(w_red.abs(), w_full.abs(), rtol=1e-4, atol=1e-6)
     # no shrinking where there is nothing to gain: no input map, or R >= D, or more directions than R
-    assert s2.input_span(cfg, torch.zeros(0)) is None and s2.input_span(cfg, a_map.transpose(1, 2)) is None
-    assert s2.input_span(replace(cfg, pca_dim=r_dim + 1), a_map) is None
+    assert wh.input_span(torch.zeros(0), center, 0) is None and wh.input_span(a_map.transpose(1, 2), center, 0) is None
+    assert wh.input_span(a_map, center, r_dim + 1) is None
 
 
-def test_folded_whitening_is_exact():
-    """r·(A·C·W)/|·| equals W·normalise(r·A)/|·| (the fold of centring, normalisation and W into one matrix)."""
+def _folded_reference(a_map: torch.Tensor, y: torch.Tensor, eps: float, center: bool, k: int = 0):
+    """A·C·W (or A·C·W_k and V_k) the long way: whitening_matrix on the D-coordinate sums of y (S,n,D)."""
+    cov, count = y.double().transpose(1, 2) @ y.double(), torch.full((y.shape[0],), y.shape[1])
+    w, top = wh.whitening_matrix(cov, count, eps, k)
+    return a_map @ ((w - w.mean(dim=1, keepdim=True)) if center else w), top
+
+
+@pytest.mark.parametrize("center", [True, False])
+@pytest.mark.parametrize("k", [0, 4])
+def test_the_whitener_from_sums_in_the_raw_inputs_coordinates_is_the_full_forms(center, k):
+    """Σ u uᵀ with u = r/|r·A·C| (R × R) gives the folded whitener A·C·W (and V_k) of the D × D sums of y yᵀ."""
+    g = torch.Generator().manual_seed(8)
+    s, r_dim, d, n = 2, 9, 24, 400
+    a_map = torch.randn(s, r_dim, d, generator=g) * torch.linspace(3.0, 0.1, r_dim)[:, None]
+    r = torch.randn(s, n, r_dim, generator=g)
+    fold = wh.folded_map(a_map, center)
+    u = r / (r @ fold).norm(dim=-1, keepdim=True)
+    assert wh.sums_in_input(a_map, d, k) and not wh.sums_in_input(a_map, d, r_dim + 1)
+    w, top = wh.folded_whitener(u.double().transpose(1, 2) @ u.double(), torch.full((s,), n), 1e-3, k, fold)
+    ref, ref_top = _folded_reference(a_map, u @ fold, 1e-3, center, k)
+    assert w.shape == ref.shape == (s, r_dim, k or d)
+    if k:  # each eigenvector's sign is arbitrary
+        assert torch.allclose(top @ top.transpose(-1, -2), ref_top @ ref_top.transpose(-1, -2), atol=1e-4)
+        w, ref = w.abs(), ref.abs()
+    assert torch.allclose(w, ref, rtol=1e-4, atol=1e-4 * float(ref.abs().max()))
+
+
+@pytest.mark.parametrize("d_sums", [False, True], ids=["input_coordinates", "older_d_coordinate_sums"])
+def test_folded_whitening_is_exact(d_sums):
+    """r·(A·C·W)/|·| equals W·normalise(r·A)/|·| (the fold of centring, normalisation and W into one matrix), whether
+    the burn-in sums in the raw input's 12 coordinates or, as a state written before those sums did, in all 20."""
     g = torch.Generator().manual_seed(4)
     a_map = torch.randn(2, 12, 20, generator=g, dtype=torch.float32)
     cfg = s2.Stage2Config(n_nodes=4, warmup_it=0, burnin_it=3, belief_reset_it=0)
     st = s2.init_stage2(cfg, 2, 20, 2, g, n_patches=5, in_map=a_map)
-    for _ in range(2):  # the first step is fresh (no sample), the second the burn-in's first
-        _, st = s2.stage2_step(cfg, st, torch.randn(2, 2, 5, 12, generator=g))
-    last = torch.randn(2, 2, 5, 12, generator=g)  # the burn-in's last step: W is made from the sums with it
-    y = s2.prepare_input(st, last, whitened=False, center=cfg.center).transpose(0, 1).flatten(1, 2).double()
-    cov, count = st.cov + y.transpose(1, 2) @ y, st.cov_count + 2 * 5
-    for step in (last, torch.randn(2, 2, 5, 12, generator=g)):
+    assert st.cov.shape == (2, 12, 12)
+    if d_sums:
+        st = replace(st, cov=torch.zeros(2, 20, 20, dtype=torch.float64))
+    ys = []
+    for it in range(4):  # the first step is fresh (no sample), the next two the burn-in's; W is made at the third
+        step = torch.randn(2, 2, 5, 12, generator=g)
+        if it in (1, 2):
+            ys.append(s2.prepare_input(st, step, whitened=False, center=cfg.center))
         _, st = s2.stage2_step(cfg, st, step)
-    assert st.cov.numel() == 0 and st.cov_count.tolist() == count.tolist()  # the spent sums are not carried on
+    y = torch.cat(ys, dim=2).transpose(0, 1).flatten(1, 2)  # (S, 2 steps · B · P, D)
+    assert st.cov.numel() == 0 and st.cov_count.tolist() == [y.shape[1]] * 2  # the spent sums are not carried on
+    ref_w, _ = _folded_reference(a_map, y, cfg.whiten_eps, cfg.center)
+    assert torch.allclose(st.whitener, ref_w, rtol=1e-4, atol=1e-4 * float(ref_w.abs().max()))
     r = torch.randn(2, 2, 5, 12, generator=g)
-    w, _ = s2.whitening_matrix(cov, count, cfg.whiten_eps)
+    w, _ = wh.whitening_matrix(y.double().transpose(1, 2) @ y.double(), st.cov_count, cfg.whiten_eps)
     ref = gs.normalise(r @ a_map[None]) @ w[None]  # W symmetric
     ref = ref / ref.norm(dim=-1, keepdim=True)
     assert torch.allclose(s2.prepare_input(st, r, whitened=True), ref, atol=1e-4)

@@ -7,6 +7,7 @@ import torch
 from pursuit.config import ConfigError
 from pursuit.encoder import gassom as gs
 from pursuit.encoder import stage2 as s2
+from pursuit.encoder import whitening as wh
 from pursuit.encoder.diagnostics import mean_overlap
 
 D, R, P = 12, 10, 6  # stage-2 dimension, raw input dimension, patch streams
@@ -70,7 +71,7 @@ def test_below_the_full_dimension_the_input_is_the_whitened_input_on_the_top_dir
     assert st.whitener.shape == (2, R, k) and st.gassom.bases.shape == (2, 4, k, 2) and st.lift.shape == (2, D, k)
     assert torch.allclose(st.lift.transpose(-1, -2) @ st.lift, torch.eye(k).expand(2, k, k), atol=1e-5)
     r = _inputs(1, seed=9)[0]
-    w_full, top = s2.whitening_matrix(cov, count, cfg.whiten_eps)[0], st.lift
+    w_full, top = wh.whitening_matrix(cov, count, cfg.whiten_eps)[0], st.lift
     ref = gs.normalise(r @ st.in_map[None]) @ w_full[None]  # the full form's W·y (W symmetric)
     ref = ref @ top @ top.transpose(-1, -2)  # projected on the top-k directions
     ref = ref / ref.norm(dim=-1, keepdim=True)
