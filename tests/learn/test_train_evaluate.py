@@ -66,6 +66,20 @@ def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterru
     assert sorted(list_eval_checkpoints(a)) == [0, 60, 120]
 
 
+def test_a_run_killed_during_stage_2s_burn_in_resumes_exactly(tmp_path, train_killed_at, uninterrupted, learner_diff,
+                                                             run_metrics):
+    """The burn-in's half-summed moments (in the raw input's 612 coordinates) travel in the resume checkpoint: killed
+    after the checkpoint at iteration 15, inside the burn-in (iterations 10-19), the run resumes bit for bit."""
+    extra = ("train.iterations=40", "train.eval_every_it=40", "train.log_every_it=5", "train.resume_every_it=15")
+    cfg, a = short_config(*extra), uninterrupted(*extra)
+    train_killed_at(train, tmp_path / "b", cfg, progress=False, at=17)
+    cov = load_checkpoint(tmp_path / "b" / RESUME_FILE, kind="resume")["learner"]["encoder"]["stage2"]["cov"]
+    assert cov.shape == (2, 612, 612) and cov.abs().sum() > 0
+    train(tmp_path / "b", resume=True, progress=False)
+    assert run_metrics(a) == run_metrics(tmp_path / "b")
+    assert learner_diff(a / RESUME_FILE, tmp_path / "b" / RESUME_FILE, kind="resume") == []
+
+
 def test_metrics_are_finite_and_learning_happens(uninterrupted):
     run = uninterrupted()
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
