@@ -231,8 +231,7 @@ def _burnin(cfg: Stage2Config, st: Stage2State, y: Tensor, r: Tensor, norm: Tens
         if in_r:
             w, top = wh.folded_whitener(cov, count, cfg.whiten_eps, cfg.pca_dim, wh.folded_map(st.in_map, cfg.center))
         else:
-            span = wh.input_span(st.in_map, cfg.center, cfg.pca_dim)
-            w, top = wh.whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim, span)
+            w, top = wh.whitening_matrix(cov, count, cfg.whiten_eps, cfg.pca_dim)
             if cfg.center:
                 w = w - w.mean(dim=1, keepdim=True)  # C·W in row form: the centring of x2 folded in
             w = w if st.in_map.numel() == 0 else st.in_map @ w

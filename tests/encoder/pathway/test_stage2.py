@@ -59,33 +59,6 @@ def test_phases_and_resets():
     assert out.posterior.shape == (2, 2, 5, 4) and torch.allclose(out.posterior.sum(-1), torch.ones(2, 2, 5))
 
 
-@pytest.mark.parametrize("center", [True, False])
-def test_the_eigenproblem_in_the_input_span_gives_the_full_whitening(center):
-    """With x2 = r·A and fewer raw than stage-2 dimensions (R < D), solving the burn-in's eigenproblem in the row
-    space of A·C gives the W (and the top-k directions) of the D-dimensional eigensolver, to float32 round-off."""
-    g = torch.Generator().manual_seed(8)
-    s, r_dim, d, n = 2, 9, 24, 400
-    a_map = torch.randn(s, r_dim, d, generator=g) * torch.linspace(3.0, 0.1, r_dim)[:, None]
-    cfg = s2.Stage2Config(n_nodes=4, center=center, pca_dim=0)
-    x2 = torch.randn(s, n, r_dim, generator=g) @ a_map
-    y = gs.normalise(x2) if center else x2 / x2.norm(dim=-1, keepdim=True)
-    cov, count = (y.double().transpose(1, 2) @ y.double()), torch.full((s,), n)
-    span = wh.input_span(a_map, cfg.center, cfg.pca_dim)
-    assert span.shape == (s, d, r_dim)
-    full, _ = wh.whitening_matrix(cov, count, cfg.whiten_eps)
-    reduced, _ = wh.whitening_matrix(cov, count, cfg.whiten_eps, span=span)
-    assert torch.allclose(reduced, full, rtol=1e-4, atol=1e-4 * float(full.abs().max()))
-    k = 4
-    w_full, top_full = wh.whitening_matrix(cov, count, cfg.whiten_eps, k)
-    w_red, top_red = wh.whitening_matrix(cov, count, cfg.whiten_eps, k, span=wh.input_span(a_map, cfg.center, k))
-    # the same directions with the same weights; each eigenvector's sign is arbitrary
-    assert torch.allclose(top_red @ top_red.transpose(-1, -2), top_full @ top_full.transpose(-1, -2), atol=1e-4)
-    assert torch.allclose(w_red.abs(), w_full.abs(), rtol=1e-4, atol=1e-6)
-    # no shrinking where there is nothing to gain: no input map, or R >= D, or more directions than R
-    assert wh.input_span(torch.zeros(0), center, 0) is None and wh.input_span(a_map.transpose(1, 2), center, 0) is None
-    assert wh.input_span(a_map, center, r_dim + 1) is None
-
-
 def _folded_reference(a_map: torch.Tensor, y: torch.Tensor, eps: float, center: bool, k: int = 0):
     """A·C·W (or A·C·W_k and V_k) the long way: whitening_matrix on the D-coordinate sums of y (S,n,D)."""
     cov, count = y.double().transpose(1, 2) @ y.double(), torch.full((y.shape[0],), y.shape[1])
