@@ -43,9 +43,8 @@ def reward(p1: Tensor, p1_prev: Tensor) -> Tensor:
     Returns:
         (B,) reward, <= 0 (>= -4 S/2 for unit-norm patches).
     """
-    d = p1 - p1_prev
-    d0, d1 = d[..., 0], d[..., 1]  # component form: faster than a reduction over the size-2 axis
-    e = (d0 * d0 + d1 * d1).amax(dim=-1).mean(dim=-1)  # (B,S)
+    d = (p1 - p1_prev).square_()  # squared in place while contiguous: a product of strided halves is ~4x slower
+    e = (d[..., 0] + d[..., 1]).amax(dim=-1).mean(dim=-1)  # (B,S); the pair's sum, not a size-2 reduction
     return -0.5 * e.sum(dim=-1)
 
 

@@ -168,7 +168,7 @@ def project(state: GassomState, x: Tensor) -> Tensor:
 def energy(proj: Tensor) -> Tensor:
     """Squared projection lengths q = ‖p‖² (the complex-cell energy, Eq. 5's summand): (...,N,K) -> (...,N)."""
     if proj.shape[-1] == 2:  # same float32 result; a strided size-2 reduction is ~4x slower
-        return proj[..., 0].square().add_(proj[..., 1].square())
+        return (squares := proj.square())[..., 0] + squares[..., 1]  # one contiguous pass, then the pair's sum
     return proj.pow(2).sum(-1)
 
 

@@ -7,7 +7,6 @@ column ``b``), and pixels inside a patch are flattened row-major (``d = 10*row +
 
 from __future__ import annotations
 
-import torch.nn.functional as F
 from torch import Tensor
 
 from pursuit.senses.fovea import FOVEA_PX
@@ -46,12 +45,22 @@ def extract_patches(windows: Tensor, eps: float = NORM_EPS) -> Tensor:
     Returns:
         (B, S, P=100, D=100) float32 patches x_{1,s,i}(t), zero-mean and unit-norm (norm ~0 for blank patches).
     """
-    b, s, h, w = windows.shape
-    if (h, w) != (FOVEA_PX, FOVEA_PX):
+    return normalise_patches(cut_patches(windows), eps)
+
+
+def cut_patches(windows: Tensor) -> Tensor:
+    """The raw patches (B, S, P=100, D=100) of (B, S, 55, 55) windows, in the order of ``F.unfold`` transposed.
+
+    A strided view (patch row a, patch column b, pixel row, pixel column) copied once: ``unfold`` copies twice (its
+    (D, P) columns, then their transpose), 5x the time of the one copy at the paper's size (docs/speed.md, "Stop 41")."""
+    if windows.dim() != 4 or windows.shape[-2:] != (FOVEA_PX, FOVEA_PX):
         raise ValueError(f"windows must be (B,S,{FOVEA_PX},{FOVEA_PX}), got {tuple(windows.shape)}")
-    cols = F.unfold(windows.reshape(b * s, 1, h, w), kernel_size=PATCH_PX, stride=STRIDE_PX)  # (B*S, D, P)
-    x = cols.transpose(1, 2).reshape(b, s, N_PATCHES, PATCH_DIM)
-    return normalise_patches(x, eps)
+    w = windows.contiguous()
+    row, col = w.stride(-2), w.stride(-1)
+    n = (FOVEA_PX - PATCH_PX) // STRIDE_PX + 1
+    view = w.as_strided((*w.shape[:2], n, n, PATCH_PX, PATCH_PX),
+                        (*w.stride()[:2], STRIDE_PX * row, STRIDE_PX * col, row, col))
+    return view.reshape(*w.shape[:2], N_PATCHES, PATCH_DIM)
 
 
-__all__ = ["N_PATCHES", "PATCH_DIM", "extract_patches", "normalise_patches"]
+__all__ = ["N_PATCHES", "PATCH_DIM", "cut_patches", "extract_patches", "normalise_patches"]

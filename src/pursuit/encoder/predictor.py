@@ -155,8 +155,7 @@ def _step_size(cfg: PredictorConfig, p_prev: Tensor, hidden: Tensor, u: Tensor, 
     if cfg.step_rule == "plain":
         shape = (p_prev.shape[1], p_prev.shape[3], 1, 1)  # (S,N,1,1)
         return torch.full(shape, cfg.eta0, device=p_prev.device, dtype=p_prev.dtype)
-    q0, q1 = p_prev[..., 0], p_prev[..., 1]
-    power = (w[:, :, None] * (q0 * q0 + q1 * q1).sum(2)).sum(0) / p_prev.shape[2]  # (S,N) env-weighted
+    power = (w[:, :, None] * _pair_sum(p_prev.square()).sum(2)).sum(0) / p_prev.shape[2]  # (S,N) env-weighted
     if cfg.step_rule == "global":
         power = power.mean(-1, keepdim=True).expand_as(power)  # per scale: trials along S stay independent
         return (cfg.eta0 / (2 * power).clamp_min(cfg.power_floor))[..., None, None]

@@ -25,6 +25,18 @@ def test_patches_zero_mean_unit_norm_and_order():
     assert torch.allclose(x[1, 0, 37], raw / raw.norm(), atol=1e-5)
 
 
+def test_the_strided_cut_is_unfold_bit_for_bit():
+    """The one-copy strided cut gives exactly ``F.unfold``'s patches, for a batch and for a non-contiguous input."""
+    import torch.nn.functional as F
+
+    from pursuit.encoder.patches import cut_patches
+
+    w = torch.rand(3, 2, 55, 55, generator=_gen(7))
+    for windows in (w, w.transpose(-1, -2)):
+        cols = F.unfold(windows.reshape(6, 1, 55, 55), kernel_size=10, stride=5)
+        assert torch.equal(cut_patches(windows), cols.transpose(1, 2).reshape(3, 2, 100, 100))
+
+
 def test_blank_patches_stay_near_zero():
     w = torch.full((1, 2, 55, 55), 0.7)
     assert extract_patches(w).norm(dim=-1).max() < 1e-2
@@ -45,6 +57,16 @@ def test_reward_zero_static_negative_moving():
     moved = p + 0.1 * torch.randn(p.shape, generator=_gen(2))
     r = feat.reward(moved, p)
     assert (r < 0).all()
+
+
+def test_the_reward_is_its_component_form_bit_for_bit():
+    """Squaring the difference in place and summing the pair's halves rounds as the strided component form."""
+    g = _gen(6)
+    for shape in ((1, 2, 100, 256, 2), (3, 2, 7, 5, 2)):
+        p, p_prev = torch.randn(*shape, generator=g), torch.randn(*shape, generator=g)
+        d0, d1 = (p - p_prev)[..., 0], (p - p_prev)[..., 1]
+        first = -0.5 * (d0 * d0 + d1 * d1).amax(dim=-1).mean(dim=-1).sum(dim=-1)
+        assert torch.equal(feat.reward(p, p_prev), first)
 
 
 def test_phi_v_shape_and_nonnegative():

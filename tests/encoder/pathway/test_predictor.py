@@ -127,6 +127,21 @@ def test_the_prediction_gain_is_its_first_form_bit_for_bit():
         assert torch.equal(pr.cosine(p_hat, p), first_cosine(p_hat, p))
 
 
+def test_the_per_node_step_is_its_component_form_bit_for_bit():
+    """The step's |p(t-1)|² from one contiguous square and the pair's sum rounds as the strided component form."""
+    g = torch.Generator().manual_seed(5)
+    cfg = pr.PredictorConfig()
+    st = pr.init_predictor(cfg, 2, 6, g)
+    p_prev, u = torch.randn(3, 2, 5, 6, 2, generator=g), pr.per_scale_input(torch.randn(3, 12, generator=g), 2)
+    w = torch.rand(3, 2, generator=g)
+    hidden = pr.forward(st, p_prev, u).hidden
+    q0, q1 = p_prev[..., 0], p_prev[..., 1]
+    power = (w[:, :, None] * (q0 * q0 + q1 * q1).sum(2)).sum(0) / p_prev.shape[2]
+    h2, u2 = torch.einsum("bs,bsnh->sn", w, hidden.square()), (w * u.square().sum(-1)).sum(0)[:, None]
+    first = cfg.eta0 / ((2 * power).clamp_min(cfg.power_floor) * (1 + h2 + u2))
+    assert torch.equal(pr._step_size(cfg, p_prev, hidden, u, w)[..., 0, 0], first)
+
+
 @pytest.mark.parametrize("n_envs", [1, 3])
 def test_the_hidden_weights_keep_their_memory_order_and_any_order_gives_the_same_step(n_envs):
     """w1 is held in (S,I,N,H) memory order (a GEMM on a view in the forward pass); the SGD step keeps that order,
