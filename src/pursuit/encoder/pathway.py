@@ -31,6 +31,7 @@ from pursuit.encoder import gassom as gs
 from pursuit.encoder import predictor as pred
 from pursuit.encoder import sparse as sc
 from pursuit.encoder import stage2 as s2
+from pursuit.encoder.memory_order import cat_in_memory_order
 from pursuit.encoder.patches import N_PATCHES, PATCH_DIM, extract_patches
 
 N_SCALES = 2
@@ -370,11 +371,10 @@ def stack_trials(states: list[Any]) -> Any:
                                      f"({[v.tolist() if v.numel() < 8 else tuple(v.shape) for v in values]}); "
                                      "trials run together must be at the same iteration")
                 out[f.name] = values[0]
-            elif not values[0].is_contiguous() and values[0].transpose(-1, -2).is_contiguous():
-                out[f.name] = torch.cat([v.transpose(-1, -2) for v in values], dim=axis).transpose(-1, -2)  # bases
             else:
-                out[f.name] = torch.cat(values, dim=axis)
+                out[f.name] = cat_in_memory_order(values, axis)
     return type(first)(**out)
+
 
 
 def select_trial(state: Any, index: int) -> Any:

@@ -86,3 +86,21 @@ def test_every_state_field_declares_how_trials_are_held(monkeypatch):
                                                             if k != "x_prev"})
     with pytest.raises(TypeError, match="EncoderState.x_prev has no trial layout"):
         pw.stack_trials([state, state])
+
+
+@pytest.mark.parametrize("n_trials", [1, 3])
+def test_stacked_trials_keep_the_memory_order_the_hot_paths_read(n_trials):
+    """The predictor's hidden weights stay in (S,I,N,H) memory order and the stage-1 bases in theirs when trials are
+    stacked (one trial too, as the training loop stacks it): the forward pass reads both as GEMM operands on a
+    view, where the plain order made it copy them every step."""
+    g = torch.Generator().manual_seed(2)
+    cfg = _cfg("predictive", "full")
+    s1 = gabor_stage1(64, g)
+    alone = [pw.init_encoder(cfg, torch.Generator().manual_seed(s), "cpu", s1) for s in range(n_trials)]
+    together = pw.stack_trials(alone)
+    w1 = together.predictor.w1
+    assert w1.permute(0, 2, 1, 3).is_contiguous() and w1.stride() != w1.contiguous().stride()
+    order = [sorted(range(4), key=lambda d: -b.stride(d)) for b in (together.stage1.bases, alone[0].stage1.bases)]
+    assert order[0] == order[1]
+    for k, st in enumerate(alone):  # the same values as a plain concatenation
+        assert torch.equal(w1[2 * k:2 * k + 2], st.predictor.w1)
