@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -60,6 +61,9 @@ def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
     """Exact matching pursuit in correlation space with the Gram matrix (docs/model.md §7.2).
 
     c = Dᵀx; repeat n_active times: j = argmax|c|; a_j += c_j; c -= c_j G[:, j]. An atom may be picked twice.
+    On a CPU (float, no autograd) the pursuit steps run in NumPy on the same buffers: its passes over the
+    (S·R, K) correlations cost a third less than torch's dispatch per step (docs/speed.md, "Stop 41"); the
+    arithmetic is the same, so both paths give the same coefficients bit for bit (tested).
 
     Args:
         dictionary: (S, D, K) unit-norm columns.
@@ -69,10 +73,20 @@ def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
     Returns:
         (S, R, K) coefficients a.
     """
-    s, r, k = x.shape[0], x.shape[1], dictionary.shape[-1]
     c = x @ dictionary  # (S,R,K), ours: updated in place below
-    gram_rows = (dictionary.transpose(1, 2) @ dictionary).view(s * k, k)  # the (S,K,K) Gram matrices' rows
-    row_offset = (torch.arange(s, device=x.device) * k).view(s, 1, 1)
+    gram = dictionary.transpose(1, 2) @ dictionary  # (S,K,K), symmetric: row j is G[:, j]
+    on_cpu = c.device.type == "cpu" and not c.requires_grad and c.dtype in (torch.float32, torch.float64)
+    picks, coefs = (_pursuit_steps_numpy if on_cpu else _pursuit_steps)(c, gram, n_active)
+    # a_j += c_j in pursuit order, in one pass (scatter_add accumulates along the index in order)
+    return torch.zeros_like(c).scatter_add_(-1, picks, coefs)
+
+
+def _pursuit_steps(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor, Tensor]:
+    """The pursuit on correlations c (S,R,K) (updated in place) with Gram matrices (S,K,K): the picked atoms
+    (S,R,n_active) int64 and their coefficients (S,R,n_active), in pursuit order."""
+    s, r, k = c.shape
+    gram_rows = gram.reshape(s * k, k)  # the Gram matrices' rows
+    row_offset = (torch.arange(s, device=c.device) * k).view(s, 1, 1)
     picks, coefs = [], []
     magnitude = torch.empty_like(c)  # |c| and the picked Gram rows: one buffer each for all steps
     rows = torch.empty(s * r, k, dtype=c.dtype, device=c.device)
@@ -84,8 +98,27 @@ def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
         # G[j, :] (G symmetric) by whole rows: index_select is ~9x faster than an element-wise gather here
         torch.index_select(gram_rows, 0, (j + row_offset).flatten(), out=rows)
         c.sub_(rows.view(s, r, k).mul_(cj))  # in the rows' buffer; not addcmul_: its fused multiply-add rounds differently
-    # a_j += c_j in pursuit order, in one pass (scatter_add accumulates along the index in order)
-    return torch.zeros_like(c).scatter_add_(-1, torch.cat(picks, -1), torch.cat(coefs, -1))
+    return torch.cat(picks, -1), torch.cat(coefs, -1)
+
+
+def _pursuit_steps_numpy(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor, Tensor]:
+    """:func:`_pursuit_steps` in NumPy on the CPU tensors' memory: the same operations in the same order."""
+    s, r, k = c.shape
+    corr = c.numpy().reshape(s * r, k)  # a view: c is updated in place, as in the torch form
+    gram_rows = gram.numpy().reshape(s * k, k)
+    row_offset = np.repeat(np.arange(s) * k, r)  # (S·R,) where each row's scale begins in gram_rows
+    every = np.arange(s * r)
+    magnitude, rows = np.empty_like(corr), np.empty_like(corr)
+    picks = np.empty((n_active, s * r), np.int64)
+    coefs = np.empty((n_active, s * r), corr.dtype)
+    for step in range(n_active):
+        j = np.abs(corr, out=magnitude).argmax(-1)  # the first maximum, a NaN counting as the maximum (as torch)
+        picks[step], coefs[step] = j, corr[every, j]
+        np.take(gram_rows, j + row_offset, axis=0, out=rows)
+        np.multiply(rows, coefs[step][:, None], out=rows)
+        np.subtract(corr, rows, out=corr)
+    as_steps = (s, r, n_active)
+    return torch.from_numpy(picks.T.reshape(as_steps)), torch.from_numpy(coefs.T.reshape(as_steps))
 
 
 def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,

@@ -40,7 +40,11 @@ def test_matching_pursuit_equals_its_first_form_bit_for_bit_also_when_an_atom_is
         d = torch.rand(2, 200, n_atoms, generator=g) - 0.5
         d = d / d.norm(dim=1, keepdim=True)
         x = torch.randn(2, 37, 200, generator=g)
-        assert torch.equal(sc.matching_pursuit(d, x, n_active), _matching_pursuit_as_first_written(d, x, n_active))
+        first = _matching_pursuit_as_first_written(d, x, n_active)
+        assert torch.equal(sc.matching_pursuit(d, x, n_active), first)  # on a CPU: the NumPy steps
+        c, gram = x @ d, d.transpose(1, 2) @ d
+        picks, coefs = sc._pursuit_steps(c, gram, n_active)  # the torch steps (any other device)
+        assert torch.equal(torch.zeros_like(c).scatter_add_(-1, picks, coefs), first)
 
 
 def test_step_shapes_unit_columns_and_learning():
