@@ -151,10 +151,12 @@ def training_ops(backend: str, overrides: tuple[str, ...] = (), first: int = 20,
     loop: what the caches the loop leaves cost them), the other operators (``ops``, ``views``) and the bytes they
     pass, and ``floor_ms``: those operators at this machine's least cost per operator plus their bytes at its
     in-cache bandwidth (:func:`op_floor_rates`), the time no eager implementation with these operators can beat
-    (docs/speed.md, "The training iteration's limit")."""
+    (docs/speed.md, "The training iteration's limit"); and ``gemm_evicted_limit_ms`` with each shape's
+    ``evicted_gflops``: the same GEMMs at their rate with the caches emptied first (:func:`gemm_evicted_rate`), the
+    operands coming from memory as the loop's do (docs/speed.md, "Stop 41")."""
     from collections import Counter
 
-    from pursuit.encoder.cost import OpRecorder, gemm_rate, op_floor_rates
+    from pursuit.encoder.cost import OpRecorder, gemm_evicted_rate, gemm_rate, op_floor_rates
 
     recorder, n, active = OpRecorder(), last - first, []
 
@@ -173,10 +175,12 @@ def training_ops(backend: str, overrides: tuple[str, ...] = (), first: int = 20,
     floor = op_floor_rates()
     counts = Counter(recorder.gemms)
     gemms = [{"shape": [g.batch, g.m, g.k, g.n], "layout": g.layout, "per_iteration": c / n, "mflop": g.flops / 1e6,
-              "best_gflops": gemm_rate(g)["best"], "in_loop_gflops": g.flops * c / recorder.gemm_s[g] / 1e9}
+              "best_gflops": gemm_rate(g)["best"], "evicted_gflops": gemm_evicted_rate(g)["best"],
+              "in_loop_gflops": g.flops * c / recorder.gemm_s[g] / 1e9}
              for g, c in counts.most_common()]
     return {"gemms": gemms, "gemm_mflop": sum(g["mflop"] * g["per_iteration"] for g in gemms),
             "gemm_limit_ms": sum(g["mflop"] * g["per_iteration"] / g["best_gflops"] for g in gemms),
+            "gemm_evicted_limit_ms": sum(g["mflop"] * g["per_iteration"] / g["evicted_gflops"] for g in gemms),
             "gemm_in_loop_ms": sum(recorder.gemm_s.values()) / n * 1e3,
             "ops": recorder.n_ops / n, "views": recorder.n_views / n, "op_mbytes": recorder.bytes / n / 1e6, **floor,
             "floor_ms": (recorder.n_ops * floor["op_us"] + recorder.n_views * floor["view_us"]) / n / 1e3
@@ -187,7 +191,8 @@ def _add_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
     """The ratio of each training iteration to its limit: the GEMMs it dispatches, each at this machine's rate for
     its shape (:func:`training_ops`), plus the backend's render time; and beside it, ``limit_single_rate_ms``, the
     predictive encoder's counted arithmetic at the one encoder-shape rate plus the render (the limit before
-    2026-12-24), and the ratio to the limit plus the non-GEMM floor."""
+    2026-12-24), the ratio to the limit plus the non-GEMM floor, and ``ratio_to_evicted_limit_and_floor``: with the
+    GEMMs at their rate from memory instead (:func:`training_ops`)."""
     from pursuit.encoder.cost import encoder_flops
 
     gflops = report["machine"]["matmul_encoder_shape_gflops"]
@@ -203,6 +208,9 @@ def _add_limits(report: dict, overrides: tuple[str, ...] = ()) -> None:
             row["ratio_to_limit"] = row["iteration_ms"] / row["limit_ms"]
             if "floor_ms" in ops:
                 row["ratio_to_limit_and_floor"] = row["iteration_ms"] / (row["limit_ms"] + ops["floor_ms"])
+            if "gemm_evicted_limit_ms" in ops:
+                row["evicted_limit_ms"] = ops["gemm_evicted_limit_ms"] + render
+                row["ratio_to_evicted_limit_and_floor"] = row["iteration_ms"] / (row["evicted_limit_ms"] + ops["floor_ms"])
 
 
 def _trial_worker(backend: str, n_steps: int, seed: int, form: str, device: str, overrides: tuple[str, ...],
@@ -374,9 +382,11 @@ def _format_training_ops(backend: str, row: dict) -> list[str]:
              f"ms at each shape's best rate; {row['ops']:.0f} other operators ({row['op_mbytes']:.1f} MB) and "
              f"{row['views']:.0f} views, floor {row['floor_ms']:.2f} ms (at {row['op_us']:.2f} us per operator, "
              f"{row['view_us']:.2f} per view, {row['cache_gbps']:.0f} GB/s in cache); the GEMMs took "
-             f"{row['gemm_in_loop_ms']:.2f} ms in the loop"]
+             f"{row['gemm_in_loop_ms']:.2f} ms in the loop, {row['gemm_evicted_limit_ms']:.2f} ms at least with the "
+             "caches emptied first"]
     lines += [f"    GEMM {'x'.join(map(str, g['shape']))} {g['layout']} x{g['per_iteration']:.2f}: {g['mflop']:.2f} MFLOP, "
-              f"best {g['best_gflops']:.1f}, in the loop {g['in_loop_gflops']:.1f} GFLOP/s" for g in row["gemms"]]
+              f"best {g['best_gflops']:.1f}, caches emptied {g['evicted_gflops']:.1f}, in the loop "
+              f"{g['in_loop_gflops']:.1f} GFLOP/s" for g in row["gemms"]]
     return lines
 
 

@@ -92,6 +92,18 @@ def test_the_op_recorder_counts_gemms_views_and_the_bytes_of_the_other_operators
     assert recorder.bytes == (2 + 2 + 3) * 40_000
 
 
+def test_the_evicted_rate_times_the_recorded_shape_and_layout():
+    """The rate from memory times the same product as the in-cache rate (shape and layout); the cache size comes
+    from sysfs where the machine reports it."""
+    from pursuit.encoder.cost import Gemm, gemm_evicted_rate, last_level_cache_bytes
+
+    assert last_level_cache_bytes() >= 2**16
+    assert last_level_cache_bytes(default=123) in (123, last_level_cache_bytes())
+    gemm = Gemm(2, 8, 16, 4, (128, 1, 8), (64, 4, 1))  # a transposed first factor
+    rate = gemm_evicted_rate(gemm, n_iter=3)
+    assert 0 < rate["median"] <= rate["best"] < float("inf")
+
+
 def test_training_ops_record_whole_iterations_and_set_the_training_limit():
     """The recording spans whole iterations and no window's end (every GEMM shape runs a whole number of times
     per iteration), and the training row's limit is the recorded GEMMs' limit plus the render."""
@@ -115,6 +127,9 @@ def test_training_ops_record_whole_iterations_and_set_the_training_limit():
     row = report["training"]["pybullet"]
     assert math.isclose(row["limit_ms"], ops["gemm_limit_ms"] + 2.0)
     assert math.isclose(row["ratio_to_limit_and_floor"], 30.0 / (row["limit_ms"] + ops["floor_ms"]))
+    evicted = sum(g["mflop"] * g["per_iteration"] / g["evicted_gflops"] for g in ops["gemms"])
+    assert all(g["evicted_gflops"] > 0 for g in ops["gemms"]) and math.isclose(ops["gemm_evicted_limit_ms"], evicted)
+    assert math.isclose(row["ratio_to_evicted_limit_and_floor"], 30.0 / (evicted + 2.0 + ops["floor_ms"]))
 
 
 def test_the_trials_limit_takes_the_recorded_gemms_for_the_full_form_at_one_thread():

@@ -9,6 +9,8 @@ spends beyond that is its elementwise passes, reductions and allocation (docs/sp
 
 from __future__ import annotations
 
+import glob
+import re
 import statistics
 import time
 from dataclasses import replace
@@ -199,6 +201,40 @@ def gemm_rate(gemm: Gemm, n_iter: int = 20, device: str | torch.device = "cpu") 
     b = _factor((*lead, gemm.k, gemm.n), gemm.b_strides, dev)
     product = torch.bmm if batched else torch.mm
     times = _call_times(lambda: product(a, b), n_iter, dev)
+    return {"best": gemm.flops / times[0] / 1e9, "median": gemm.flops / statistics.median(times) / 1e9}
+
+
+def last_level_cache_bytes(default: int = 32 * 2**20) -> int:
+    """The largest CPU cache this machine reports (Linux sysfs), else ``default``."""
+    sizes = []
+    for path in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*/size"):
+        try:
+            match = re.fullmatch(r"(\d+)([KMG]?)", open(path).read().strip())
+        except OSError:
+            continue
+        if match:
+            sizes.append(int(match[1]) * {"": 1, "K": 2**10, "M": 2**20, "G": 2**30}[match[2]])
+    return max(sizes, default=default)
+
+
+def gemm_evicted_rate(gemm: Gemm, n_iter: int = 10) -> dict[str, float]:
+    """:func:`gemm_rate` on a CPU with the caches emptied before each call (a buffer of twice the last-level cache
+    written first): the rate of this shape when its operands come from memory, as in a training iteration, whose
+    working set (stage 2's 5 MB whitener, 4 MB bases and their 4 MB update, the textures the render samples) does
+    not stay in the caches between one use of a tensor and the next (docs/speed.md, "Stop 41")."""
+    batched = len(gemm.a_strides) == 3
+    lead = (gemm.batch,) if batched else ()
+    a = _factor((*lead, gemm.m, gemm.k), gemm.a_strides, torch.device("cpu"))
+    b = _factor((*lead, gemm.k, gemm.n), gemm.b_strides, torch.device("cpu"))
+    product = torch.bmm if batched else torch.mm
+    sweep = torch.zeros(2 * last_level_cache_bytes() // 4)
+    times = []
+    for _ in range(n_iter):
+        sweep.add_(1.0)
+        start = time.perf_counter()
+        product(a, b)
+        times.append(time.perf_counter() - start)
+    times.sort()
     return {"best": gemm.flops / times[0] / 1e9, "median": gemm.flops / statistics.median(times) / 1e9}
 
 
