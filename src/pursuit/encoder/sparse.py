@@ -114,7 +114,9 @@ def _pursuit_steps_numpy(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor
     for step in range(n_active):
         j = np.abs(corr, out=magnitude).argmax(-1)  # the first maximum, a NaN counting as the maximum (as torch)
         picks[step], coefs[step] = j, corr[every, j]
-        np.take(gram_rows, j + row_offset, axis=0, out=rows)
+        # the indices are in range by construction: "clip" skips the bounds check that makes "raise" copy via a
+        # temporary (7 against 19 µs here)
+        np.take(gram_rows, j + row_offset, axis=0, out=rows, mode="clip")
         np.multiply(rows, coefs[step][:, None], out=rows)
         np.subtract(corr, rows, out=corr)
     as_steps = (s, r, n_active)
