@@ -67,7 +67,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from pursuit.bench import format_report, run_bench
+    from pursuit.bench import run_bench
+    from pursuit.bench_report import format_report
 
     _import_pybullet_quietly()
     import torch

@@ -3,7 +3,8 @@ beside one alone, all through the real training loop."""
 
 import math
 
-from pursuit.bench import bench_trials, format_trials
+from pursuit.bench import bench_trials
+from pursuit.bench_report import format_trials
 from pursuit.cli import main
 from pursuit.experiments.study import TINY_LEARNER
 
@@ -31,7 +32,8 @@ def test_bench_refuses_zero_trials_and_unknown_forms(capsys):
 
 
 def test_a_world_process_takes_the_render_off_the_training_limit():
-    from pursuit.bench import _add_limits, format_report
+    from pursuit.bench import _add_limits
+    from pursuit.bench_report import format_report
 
     report = {"machine": {"matmul_square_gflops": 100.0, "matmul_encoder_shape_gflops": 100.0, "torch_threads": 1},
               "world": {"mujoco": {"render_window_ms": 2.0}},
