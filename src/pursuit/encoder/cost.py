@@ -14,6 +14,7 @@ import re
 import statistics
 import time
 from dataclasses import replace
+from functools import partial
 from typing import Any, Callable, NamedTuple
 
 import torch
@@ -191,16 +192,21 @@ def _factor(size: tuple[int, ...], strides: tuple[int, ...], device: torch.devic
     return torch.randn(extent, device=device).as_strided(size, strides)
 
 
+def _product(gemm: Gemm, device: torch.device) -> Callable[[], Tensor]:
+    """A call of the product ``gemm`` on random factors with its shape and layout."""
+    batched = len(gemm.a_strides) == 3
+    lead = (gemm.batch,) if batched else ()
+    a = _factor((*lead, gemm.m, gemm.k), gemm.a_strides, device)
+    b = _factor((*lead, gemm.k, gemm.n), gemm.b_strides, device)
+    return partial(torch.bmm if batched else torch.mm, a, b)
+
+
 def gemm_rate(gemm: Gemm, n_iter: int = 20, device: str | torch.device = "cpu") -> dict[str, float]:
     """This machine's float32 rate (GFLOP/s) for one product alone, with its shape and its factors' layout and the
     caller's threads: ``best`` (fastest call) and ``median`` of ``n_iter`` calls after 3 warm-up calls."""
     dev = torch.device(device)
-    batched = len(gemm.a_strides) == 3
-    lead = (gemm.batch,) if batched else ()
-    a = _factor((*lead, gemm.m, gemm.k), gemm.a_strides, dev)
-    b = _factor((*lead, gemm.k, gemm.n), gemm.b_strides, dev)
-    product = torch.bmm if batched else torch.mm
-    times = _call_times(lambda: product(a, b), n_iter, dev)
+    product = _product(gemm, dev)
+    times = _call_times(product, n_iter, dev)
     return {"best": gemm.flops / times[0] / 1e9, "median": gemm.flops / statistics.median(times) / 1e9}
 
 
@@ -222,17 +228,13 @@ def gemm_evicted_rate(gemm: Gemm, n_iter: int = 10) -> dict[str, float]:
     written first): the rate of this shape when its operands come from memory, as in a training iteration, whose
     working set (stage 2's 5 MB whitener, 4 MB bases and their 4 MB update, the textures the render samples) does
     not stay in the caches between one use of a tensor and the next (docs/speed.md, "Stop 41")."""
-    batched = len(gemm.a_strides) == 3
-    lead = (gemm.batch,) if batched else ()
-    a = _factor((*lead, gemm.m, gemm.k), gemm.a_strides, torch.device("cpu"))
-    b = _factor((*lead, gemm.k, gemm.n), gemm.b_strides, torch.device("cpu"))
-    product = torch.bmm if batched else torch.mm
+    product = _product(gemm, torch.device("cpu"))
     sweep = torch.zeros(2 * last_level_cache_bytes() // 4)
     times = []
     for _ in range(n_iter):
         sweep.add_(1.0)
         start = time.perf_counter()
-        product(a, b)
+        product()
         times.append(time.perf_counter() - start)
     times.sort()
     return {"best": gemm.flops / times[0] / 1e9, "median": gemm.flops / statistics.median(times) / 1e9}

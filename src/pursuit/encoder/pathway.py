@@ -376,7 +376,6 @@ def stack_trials(states: list[Any]) -> Any:
     return type(first)(**out)
 
 
-
 def select_trial(state: Any, index: int) -> Any:
     """Trial ``index`` of a state of B trials as a single-trial state (copies, so it can be saved alone)."""
     out = {}
