@@ -45,8 +45,8 @@ def _format_training_ops(backend: str, row: dict) -> list[str]:
              f"ms at each shape's best rate; {row['ops']:.0f} other operators ({row['op_mbytes']:.1f} MB) and "
              f"{row['views']:.0f} views, floor {row['floor_ms']:.2f} ms (at {row['op_us']:.2f} us per operator, "
              f"{row['view_us']:.2f} per view, {row['cache_gbps']:.0f} GB/s in cache); the GEMMs took "
-             f"{row['gemm_in_loop_ms']:.2f} ms in the loop, {row['gemm_evicted_limit_ms']:.2f} ms at least with the "
-             "caches emptied first"]
+             f"{row['gemm_in_loop_ms']:.2f} ms in the loop, {row['gemm_evicted_limit_ms']:.2f} ms at their rates "
+             "with the caches emptied first"]
     lines += [f"    GEMM {'x'.join(map(str, g['shape']))} {g['layout']} x{g['per_iteration']:.2f}: {g['mflop']:.2f} MFLOP, "
               f"best {g['best_gflops']:.1f}, caches emptied {g['evicted_gflops']:.1f}, in the loop "
               f"{g['in_loop_gflops']:.1f} GFLOP/s" for g in row["gemms"]]

@@ -3,6 +3,8 @@ beside one alone, all through the real training loop."""
 
 import math
 
+import torch
+
 from pursuit.bench import bench_trials
 from pursuit.bench_report import format_trials
 from pursuit.cli import main
@@ -94,16 +96,25 @@ def test_the_op_recorder_counts_gemms_views_and_the_bytes_of_the_other_operators
     assert recorder.bytes == (2 + 2 + 3) * 40_000
 
 
-def test_the_evicted_rate_times_the_recorded_shape_and_layout():
-    """The rate from memory times the same product as the in-cache rate (shape and layout); the cache size comes
-    from sysfs where the machine reports it."""
-    from pursuit.encoder.cost import Gemm, gemm_evicted_rate, last_level_cache_bytes
+def test_the_evicted_rate_times_the_recorded_shape_and_layout(monkeypatch, tmp_path):
+    """The rate from memory times the product with the recorded shape and layout; the cache it empties is the
+    largest that sysfs reports (the default where it reports none)."""
+    from pursuit.encoder import cost
 
-    assert last_level_cache_bytes() >= 2**16
-    assert last_level_cache_bytes(default=123) in (123, last_level_cache_bytes())
-    gemm = Gemm(2, 8, 16, 4, (128, 1, 8), (64, 4, 1))  # a transposed first factor
-    rate = gemm_evicted_rate(gemm, n_iter=3)
+    gemm = cost.Gemm(2, 8, 16, 4, (128, 1, 8), (64, 4, 1))  # a transposed first factor
+    product = cost._product(gemm, torch.device("cpu"))
+    a, b = product.args
+    assert a.shape == (2, 8, 16) and a.stride() == gemm.a_strides and b.stride() == gemm.b_strides
+    assert cost._gemm_of(torch.ops.aten.bmm.default, (a, b)) == gemm and product().shape == (2, 8, 4)
+    rate = cost.gemm_evicted_rate(gemm, n_iter=3)
     assert 0 < rate["median"] <= rate["best"] < float("inf")
+    for name, text in (("index0", "48K"), ("index2", "512K"), ("index3", "32768K"), ("index4", "odd")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "size").write_text(text + "\n")
+    monkeypatch.setattr(cost.glob, "glob", lambda pattern: sorted(str(p) for p in tmp_path.glob("index*/size")))
+    assert cost.last_level_cache_bytes() == 32 * 2**20
+    monkeypatch.setattr(cost.glob, "glob", lambda pattern: [])
+    assert cost.last_level_cache_bytes(default=123) == 123
 
 
 def test_training_ops_record_whole_iterations_and_set_the_training_limit():

@@ -15,6 +15,7 @@ import statistics
 import time
 from dataclasses import replace
 from functools import partial
+from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 import torch
@@ -52,13 +53,16 @@ def encoder_flops(cfg: EncoderConfig, n_nodes: int = 256) -> int:
     return f
 
 
-def _call_times(fn, n_iter: int, device: torch.device) -> list[float]:
-    """Wall times (s) of ``n_iter`` calls of ``fn()`` after 3 warm-up calls, sorted (synchronised on a GPU)."""
+def _call_times(fn, n_iter: int, device: torch.device, before: Callable[[], object] | None = None) -> list[float]:
+    """Wall times (s) of ``n_iter`` calls of ``fn()`` after 3 warm-up calls, sorted (synchronised on a GPU);
+    ``before()``, if given, runs untimed before each timed call."""
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     for _ in range(3):
         fn()
     times = []
     for _ in range(n_iter):
+        if before is not None:
+            before()
         sync()
         t0 = time.perf_counter()
         fn()
@@ -205,8 +209,11 @@ def gemm_rate(gemm: Gemm, n_iter: int = 20, device: str | torch.device = "cpu") 
     """This machine's float32 rate (GFLOP/s) for one product alone, with its shape and its factors' layout and the
     caller's threads: ``best`` (fastest call) and ``median`` of ``n_iter`` calls after 3 warm-up calls."""
     dev = torch.device(device)
-    product = _product(gemm, dev)
-    times = _call_times(product, n_iter, dev)
+    return _rates(gemm, _call_times(_product(gemm, dev), n_iter, dev))
+
+
+def _rates(gemm: Gemm, times: list[float]) -> dict[str, float]:
+    """GFLOP/s of the fastest and the median of sorted call times."""
     return {"best": gemm.flops / times[0] / 1e9, "median": gemm.flops / statistics.median(times) / 1e9}
 
 
@@ -215,7 +222,7 @@ def last_level_cache_bytes(default: int = 32 * 2**20) -> int:
     sizes = []
     for path in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*/size"):
         try:
-            match = re.fullmatch(r"(\d+)([KMG]?)", open(path).read().strip())
+            match = re.fullmatch(r"(\d+)([KMG]?)", Path(path).read_text().strip())
         except OSError:
             continue
         if match:
@@ -228,16 +235,9 @@ def gemm_evicted_rate(gemm: Gemm, n_iter: int = 10) -> dict[str, float]:
     written first): the rate of this shape when its operands come from memory, as in a training iteration, whose
     working set (stage 2's 5 MB whitener, 4 MB bases and their 4 MB update, the textures the render samples) does
     not stay in the caches between one use of a tensor and the next (docs/speed.md, "Stop 41")."""
-    product = _product(gemm, torch.device("cpu"))
+    cpu = torch.device("cpu")
     sweep = torch.zeros(2 * last_level_cache_bytes() // 4)
-    times = []
-    for _ in range(n_iter):
-        sweep.add_(1.0)
-        start = time.perf_counter()
-        product()
-        times.append(time.perf_counter() - start)
-    times.sort()
-    return {"best": gemm.flops / times[0] / 1e9, "median": gemm.flops / statistics.median(times) / 1e9}
+    return _rates(gemm, _call_times(_product(gemm, cpu), n_iter, cpu, before=lambda: sweep.add_(1.0)))
 
 
 def gemm_limits(parts: dict[str, Callable[[], object]], times_ms: dict[str, float], n_iter: int = 20,

@@ -13,12 +13,17 @@ import torch
 from torch import Tensor
 
 
+def numpy_can_take(x: Tensor) -> bool:
+    """Whether the NumPy forms of the hot paths may run on ``x``'s memory: a float CPU tensor without autograd."""
+    return x.device.type == "cpu" and not x.requires_grad and x.dtype in (torch.float32, torch.float64)
+
+
 def argmax_last(x: Tensor, keepdim: bool = False) -> Tensor:
     """``x.argmax(-1, keepdim)``, equal to it (the first maximum's index, a NaN counting as the maximum), int64.
 
     On a CPU tensor without autograd it runs through NumPy's ``argmax`` (6x faster at the encoder's shapes); on
     any other device it is torch's own."""
-    if x.device.type != "cpu" or x.requires_grad or x.dim() == 0 or x.dtype not in (torch.float32, torch.float64):
+    if x.dim() == 0 or not numpy_can_take(x):
         return x.argmax(-1, keepdim=keepdim)
     idx = torch.from_numpy(np.asarray(x.numpy().argmax(-1)))  # asarray: a 1-d input gives a NumPy scalar
     return idx.unsqueeze(-1) if keepdim else idx

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
-from pursuit.encoder.reductions import argmax_last
+from pursuit.encoder.reductions import argmax_last, numpy_can_take
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -75,8 +75,7 @@ def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
     """
     c = x @ dictionary  # (S,R,K), ours: updated in place below
     gram = dictionary.transpose(1, 2) @ dictionary  # (S,K,K), symmetric: row j is G[:, j]
-    on_cpu = c.device.type == "cpu" and not c.requires_grad and c.dtype in (torch.float32, torch.float64)
-    picks, coefs = (_pursuit_steps_numpy if on_cpu else _pursuit_steps)(c, gram, n_active)
+    picks, coefs = (_pursuit_steps_numpy if numpy_can_take(c) else _pursuit_steps)(c, gram, n_active)
     # a_j += c_j in pursuit order, in one pass (scatter_add accumulates along the index in order)
     return torch.zeros_like(c).scatter_add_(-1, picks, coefs)
 
