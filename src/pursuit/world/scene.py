@@ -106,6 +106,15 @@ class WorldStep:
 STREAMS = ("world.babble", "world.plane_path", "world.texture", "world.plane")
 
 
+def _shared_kinematics(renderer, model) -> Kinematics:
+    """The renderer's own kinematics when it has one for the same robot, else a new one: the renderer computes the
+    eye's pose for the camera, and the gaze on the palm then reuses that pose from the cache instead of computing it
+    again (one forward kinematics less per step, docs/speed.md "Stop 42")."""
+    kin = getattr(renderer, "kin", None)
+    same_robot = isinstance(kin, Kinematics) and kin.model.cfg == model.cfg
+    return kin if same_robot else Kinematics(model)
+
+
 class World:
     """One iCub scene stepped through the curriculum.
 
@@ -118,8 +127,8 @@ class World:
     def __init__(self, cfg: WorldConfig, seed: int, renderer=None, textures: TextureBank | None = None) -> None:
         self.cfg = cfg
         self.model = build_robot_model(cfg.robot)
-        self.kin = Kinematics(self.model)
         self.renderer = renderer if renderer is not None else make_renderer(cfg.render, self.model)
+        self.kin = _shared_kinematics(self.renderer, self.model)
         self.textures = textures if textures is not None else TextureBank(cfg.textures)
         self.renderer.set_plane(*self._plane_pose(np.zeros(3), 0.6))
         self.start(seed)
@@ -140,7 +149,7 @@ class World:
 
     def _plane_pose(self, direction: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Plane facing the robot whose centre lies along ``direction`` from the eye at depth ``distance``."""
-        eye = self.kin.eye_pose(np.zeros((1, 2)))[0, :3, 3]
+        eye = self.kin.eye_centre  # not eye_pose(0): that would evict the eye's last pose from the cache
         d = direction if np.any(direction) else FORWARD
         center = eye + d * (distance / float(d @ FORWARD))
         return center, -FORWARD, self.cfg.plane.size_m

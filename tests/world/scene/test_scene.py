@@ -112,3 +112,17 @@ def test_a_scripted_wrist_changes_the_hand_and_is_undone_after_the_test(world):
     again = world.start_test(arm, 0, 0.6)
     np.testing.assert_array_equal(again.fine, still.fine)
     world.end_test()
+
+
+def test_each_step_computes_the_hand_and_eye_poses_once(world, monkeypatch):
+    """The world and its renderer share one kinematics, so the gaze on the palm reuses the camera's pose, and the
+    plane's placement does not evict it: two forward kinematics per step (the eye; the real or the virtual hand)."""
+    from pursuit.world.kinematics import Kinematics
+
+    assert world.kin is world.renderer.kin
+    calls = []
+    real_fk = Kinematics._fk
+    monkeypatch.setattr(Kinematics, "_fk", lambda self, *a, **k: calls.append(1) or real_fk(self, *a, **k))
+    steps = run(world, 40)
+    assert {s.session_type for s in steps} == {1, 2}
+    assert len(calls) <= 2 * 41
