@@ -208,3 +208,29 @@ def test_the_average_of_theta_follows_theta_without_changing_it():
     torch.testing.assert_close(avg.theta_average[0], expected)
     assert torch.equal(avg.theta_average[1], state.theta_average[1])  # not allowed: no update
     assert evaluated_theta(averaged, avg) is avg.theta_average and evaluated_theta(base, avg) is avg.theta
+
+
+@pytest.mark.parametrize("n_trials", [1, 3])
+def test_one_backpropagation_gives_both_gradients_bit_for_bit(n_trials):
+    """ψ and ∇H from one back-propagation of the stacked logit gradients equal the two separate ones exactly, at the
+    paper's sizes, and ψ (kept for the next step) does not hold the other's memory."""
+    from pursuit.control.policy import entropy_gradient, log_prob_and_entropy_gradients
+
+    cfg = ActorConfig()
+    gen = torch.Generator().manual_seed(5)
+    theta = init_actor(cfg, n_trials, gen) + 0.1 * torch.randn(n_trials, 2, 1, generator=gen)
+    fwd = actor_forward(cfg, theta, torch.randn(n_trials, 512, generator=gen), torch.randn(n_trials, 16, generator=gen))
+    actions = sample_actions(fwd.probs, gen)
+    psi, grad = log_prob_and_entropy_gradients(cfg, theta, fwd, actions)
+    assert torch.equal(psi, log_prob_gradient(cfg, theta, fwd, actions))
+    assert torch.equal(grad, entropy_gradient(cfg, theta, fwd))
+    assert psi.untyped_storage().nbytes() == psi.numel() * psi.element_size()
+
+
+def test_critic_value_of_stacked_states_equals_each_alone():
+    cfg = NacConfig()
+    st = init_nac(cfg, 3, torch.Generator().manual_seed(0))
+    st.critic += torch.randn(st.critic.shape, generator=torch.Generator().manual_seed(1))
+    f, f_prev = torch.randn(2, 3, 528, generator=torch.Generator().manual_seed(2))
+    both = critic_value(st, torch.stack([f, f_prev]))
+    assert torch.equal(both[0], critic_value(st, f)) and torch.equal(both[1], critic_value(st, f_prev))

@@ -10,7 +10,15 @@ from torch import Tensor
 
 from pursuit.control.dark import truncated_importance_weight
 from pursuit.control.nac import NacConfig, NacState, actor_step_now, entropy_step, expected_advantage_logits
-from pursuit.control.policy import PROPRIO_LAYERS, ActorForward, ActorLayout, backprop_logits, entropy_gradient, log_prob_gradient
+from pursuit.control.policy import (
+    PROPRIO_LAYERS,
+    ActorForward,
+    ActorLayout,
+    backprop_logits,
+    entropy_gradient,
+    log_prob_and_entropy_gradients,
+    log_prob_gradient,
+)
 
 
 def actor_learning(cfg: NacConfig, nac: NacState, fwd: ActorForward, own_fwd: ActorForward, actions: Tensor,
@@ -24,7 +32,11 @@ def actor_learning(cfg: NacConfig, nac: NacState, fwd: ActorForward, own_fwd: Ac
     step here instead (:func:`expected_step`); ``features`` (B, n_features) is f(s) as the critic sees it."""
     if cfg.actor_rule == "expected":
         return torch.zeros_like(nac.theta), expected_step(cfg, nac, own_fwd, features, blind, valid)
-    psi = learning_pathways(cfg, log_prob_gradient(cfg.actor, nac.theta, fwd, actions), blind)
+    if cfg.entropy_bonus > 0:  # ψ and the entropy's gradient of the same forward pass: one back-propagation
+        log_prob_grad, grad = log_prob_and_entropy_gradients(cfg.actor, nac.theta, fwd, actions)
+    else:
+        log_prob_grad, grad = log_prob_gradient(cfg.actor, nac.theta, fwd, actions), None
+    psi = learning_pathways(cfg, log_prob_grad, blind)
     off_policy = cfg.blind_off_policy_clip > 0 and bool(dark_acts.any())
     if off_policy:
         weight = truncated_importance_weight(own_fwd.probs, fwd.probs, actions, cfg.blind_off_policy_clip)
@@ -32,9 +44,8 @@ def actor_learning(cfg: NacConfig, nac: NacState, fwd: ActorForward, own_fwd: Ac
         psi = torch.where(dark_acts[:, None, None], weight[..., None] * own, psi)
     elif dark_acts.any():
         psi = torch.where(dark_acts[:, None, None], torch.zeros_like(psi), psi)
-    if cfg.entropy_bonus == 0:
+    if grad is None:
         return psi, nac
-    grad = entropy_gradient(cfg.actor, nac.theta, fwd)
     if off_policy:
         grad = torch.where(dark_acts[:, None, None], entropy_gradient(cfg.actor, nac.theta, own_fwd), grad)
     allowed = valid if cfg.blind_off_policy_clip > 0 else valid & ~dark_acts

@@ -148,13 +148,18 @@ def actor_step_now(cfg: NacConfig, n_updates: Tensor) -> Tensor:
 
 
 def critic_value(state: NacState, features: Tensor) -> Tensor:
-    """V(s) = vᵀf + v0. features: (B, 528) -> (B,)."""
+    """V(s) = vᵀf + v0. features: (..., B, 528) -> (..., B,), e.g. two states stacked along a leading axis."""
     return (state.critic[:, :-1] * features).sum(-1) + state.critic[:, -1]
 
 
-def _ema(cfg: NacConfig, ema: Tensor, value: Tensor, n: Tensor) -> Tensor:
-    # exact running mean for the first 1/rate samples, then an EMA (docs/tuning.md §6 item 2: avoids early blow-ups)
-    rate = torch.maximum(1.0 / (n + 1).to(value.dtype), torch.full_like(value, cfg.norm_ema_rate))
+def _ema_rate(cfg: NacConfig, n: Tensor, dtype: torch.dtype) -> Tensor:
+    """Rate (B,) of the E‖f‖², E‖ψ‖², E[δ²] averages after ``n`` (B,) updates: an exact running mean for the first
+    1/rate samples, then an EMA (docs/tuning.md §6 item 2: avoids early blow-ups)."""
+    return (n + 1).to(dtype).reciprocal().clamp_min(cfg.norm_ema_rate)
+
+
+def _ema(cfg: NacConfig, ema: Tensor, value: Tensor, n: Tensor, rate: Tensor | None = None) -> Tensor:
+    rate = _ema_rate(cfg, n, value.dtype) if rate is None else rate
     return ema + rate * (value - ema)
 
 
@@ -180,18 +185,22 @@ def nac_update(
         The new state and diagnostics (δ, ‖w‖) per trial.
     """
     n = state.n_updates
+    rate = _ema_rate(cfg, n, features.dtype)  # the three averages share it
     f_sq = (features_prev**2).sum(-1) + 1.0  # +1: the bias input
-    f_ema = _ema(cfg, state.feature_sq_ema, f_sq, n)
+    f_ema = _ema(cfg, state.feature_sq_ema, f_sq, n, rate)
     avg = state.average_reward + cfg.average_reward_step * (reward - state.average_reward)
-    delta = reward - avg + cfg.discount * critic_value(state, features) - critic_value(state, features_prev)
+    value, value_prev = critic_value(state, torch.stack([features, features_prev]))  # one pass, the same sums
+    delta = reward - avg + cfg.discount * value - value_prev
     alpha_v = cfg.critic_step / torch.maximum(f_ema, f_sq)
     f_aug = torch.cat([features_prev, torch.ones_like(features_prev[:, :1])], dim=-1)
     critic = state.critic + (alpha_v * delta)[:, None] * f_aug
-    td_sq = _ema(cfg, state.td_sq_ema, delta.square(), n)
+    td_sq = _ema(cfg, state.td_sq_ema, delta.square(), n, rate)
     actor_delta = delta / td_sq.sqrt().clamp_min(1e-6) if cfg.td_normalise else delta
-    rule = _actor_rule_step(cfg, state, features_prev, psi_prev, actions_prev, actor_delta)
+    rule = _actor_rule_step(cfg, state, features_prev, psi_prev, actions_prev, actor_delta, rate)
     alpha_p = actor_step_now(cfg, n).to(state.theta.dtype)[:, None, None]
-    theta = (1 - alpha_p * cfg.actor_decay) * state.theta + alpha_p * rule.ascent
+    # without decay (the default) the factor is exactly 1: θ as it is, one pass fewer
+    kept_theta = (1 - alpha_p * cfg.actor_decay) * state.theta if cfg.actor_decay else state.theta
+    theta = kept_theta + alpha_p * rule.ascent
     keep = allowed.to(torch.bool)
     kept = partial(_kept, keep, bool(keep.all()))
     theta_average = state.theta_average if cfg.actor_average_half_life <= 0 else torch.lerp(
@@ -224,14 +233,14 @@ class _RuleStep(NamedTuple):
 
 
 def _actor_rule_step(cfg: NacConfig, state: NacState, features_prev: Tensor, psi_prev: Tensor,
-                     actions_prev: Tensor | None, actor_delta: Tensor) -> _RuleStep:
+                     actions_prev: Tensor | None, actor_delta: Tensor, rate: Tensor) -> _RuleStep:
     """The actor rule's part of :func:`nac_update`: the advantage fit (ψᵀw, or the expected rule's model) and what θ
-    climbs at this update."""
+    climbs at this update. ``rate`` (B,) is the averages' rate (:func:`_ema_rate`)."""
     if cfg.actor_rule == "expected":  # the model learns here; θ climbs it at the states it acts in (control/blind.py)
         model, model_ema, model_fit = _fit_action_model(cfg, state, features_prev, actions_prev, actor_delta)
         return _RuleStep(state.advantage, 0.0, state.psi_sq_ema, model, model_ema, model_fit[:, 0])
     psi_sq = (psi_prev**2).sum((-2, -1))
-    psi_ema = _ema(cfg, state.psi_sq_ema, psi_sq, state.n_updates)
+    psi_ema = _ema(cfg, state.psi_sq_ema, psi_sq, state.n_updates, rate)
     fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
     if cfg.joint_axes:
         fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)

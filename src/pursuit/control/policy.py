@@ -168,25 +168,37 @@ def entropy_logit_gradient(probs: Tensor) -> Tensor:
     return -probs * (log_p + h)
 
 
+def log_prob_and_entropy_gradients(cfg: ActorConfig, theta: Tensor, fwd: ActorForward,
+                                   actions: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`log_prob_gradient` and :func:`entropy_gradient` of the same forward pass, each (B, 2, n_params), from
+    one back-propagation of their two logit gradients stacked along a leading axis: the same values bit for bit
+    (tested), with half the operations (docs/speed.md, "Stop 42")."""
+    onehot = torch.nn.functional.one_hot(actions, N_ACTIONS).to(theta.dtype)
+    dz = torch.stack([onehot - fwd.probs, entropy_logit_gradient(fwd.probs)]) / cfg.temperature
+    both = backprop_logits(cfg, theta, fwd, dz)  # (2, B, 2, n_params)
+    return both[0].clone(), both[1]  # ψ is kept for the next step: its own storage, not half of both's
+
+
 def backprop_logits(cfg: ActorConfig, theta: Tensor, fwd: ActorForward, dz: Tensor) -> Tensor:
-    """∇_θ of Σ_i dz_i·z_i for the logits z of Eq. 10, i.e. the chain rule from a logit gradient dz (B, 2, 11) to
-    the flat parameters (B, 2, n_params) (explicit back-propagation, batched per trial and axis)."""
+    """∇_θ of Σ_i dz_i·z_i for the logits z of Eq. 10, i.e. the chain rule from a logit gradient dz (..., B, 2, 11)
+    to the flat parameters (..., B, 2, n_params) (explicit back-propagation, batched per trial and axis; leading
+    axes of dz give one gradient each). Each layer's gradient is written into its view of the result."""
     layout = ActorLayout.of(cfg)
     w = layout.views(theta)
-    psi = torch.empty_like(theta)
+    psi = theta.new_empty(dz.shape[:-1] + theta.shape[-1:])
     g = layout.views(psi)
     g["b_out"].copy_(dz)
-    g["W2"].copy_(fwd.h1[..., :, None] * dz[..., None, :])
-    g["W5"].copy_(fwd.g2[..., :, None] * dz[..., None, :])
+    torch.mul(fwd.h1[..., :, None], dz[..., None, :], out=g["W2"])
+    torch.mul(fwd.g2[..., :, None], dz[..., None, :], out=g["W5"])
     dh1 = _times_col(w["W2"], dz) * (1 - fwd.h1**2)
     g["b1"].copy_(dh1)
-    g["W1"].copy_(fwd.phi_v[:, None, :, None] * dh1[..., None, :])
+    torch.mul(fwd.phi_v[:, None, :, None], dh1[..., None, :], out=g["W1"])
     dg2 = _times_col(w["W5"], dz) * (1 - fwd.g2**2)
     g["b4"].copy_(dg2)
-    g["W4"].copy_(fwd.g1[..., :, None] * dg2[..., None, :])
+    torch.mul(fwd.g1[..., :, None], dg2[..., None, :], out=g["W4"])
     dg1 = _times_col(w["W4"], dg2) * (1 - fwd.g1**2)
     g["b3"].copy_(dg1)
-    g["W3"].copy_(fwd.phi_p[:, None, :, None] * dg1[..., None, :])
+    torch.mul(fwd.phi_p[:, None, :, None], dg1[..., None, :], out=g["W3"])
     return psi
 
 
