@@ -37,3 +37,18 @@ def test_step_metrics_equal_the_torch_formulas_they_replaced():
         for key, value in want.items():
             assert np.isclose(row[key], value, rtol=1e-6, atol=1e-7), key
         assert "td_error" not in row and row["action_pan"] == decision.actions[trial, 0]
+
+
+def test_observation_tensors_stack_each_trials_foveae_and_readings():
+    from pursuit.learn.loop import observation_tensors
+
+    rng = np.random.default_rng(1)
+    steps = [WorldStep(fine=rng.random((55, 55), np.float32), coarse=rng.random((55, 55), np.float32),
+                       proprio=rng.random(16).astype(np.float32), reset=bool(i), iteration=0, session_type=1,
+                       target_velocity_deg=np.zeros(2), eye_velocity_deg=np.zeros(2), gaze_on_palm_m=np.zeros(2))
+             for i in range(3)]
+    windows, proprio, reset = observation_tensors(steps)
+    assert windows.dtype == proprio.dtype == torch.float32 and windows.shape == (3, 2, 55, 55)
+    assert torch.equal(windows, torch.from_numpy(np.stack([np.stack([s.fine, s.coarse]) for s in steps])))
+    assert torch.equal(proprio, torch.from_numpy(np.stack([s.proprio for s in steps])))
+    assert reset.tolist() == [False, True, True]

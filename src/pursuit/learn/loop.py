@@ -8,6 +8,7 @@ acceleration (:func:`learner_step`) -> the world moves. The loop around it is :m
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Callable
@@ -201,12 +202,29 @@ class Decision:
     phi_v: Tensor  # (B, 512) raw visual features
     diagnostics: dict[str, Tensor]
 
+    @functools.cached_property
+    def host_scalars(self) -> tuple[list, list[list[float]], list[tuple[str, int, int]]]:
+        """For :func:`step_metrics`, from one host copy for all trials: probs as (B, 2, 11) nested lists; per trial the
+        reward, the TD error and every diagnostic's entries as Python floats (each exactly as ``float()`` of it);
+        and each diagnostic's name, first index and size in those lists. A torch operation and a host read per
+        scalar cost more than the metrics' arithmetic (docs/speed.md, "Stop 42")."""
+        n, layout, parts, start = len(self.reward), [], [self.reward[:, None], self.td_error[:, None]], 2
+        for name, value in self.diagnostics.items():
+            if name != "td_error" and value.numel() > 0:
+                part = value.reshape(n, -1)  # float32 stays float32; other types go to float64, which holds them
+                parts.append(part if part.dtype == torch.float32 else part.double())
+                layout.append((name, start, part.shape[1]))
+                start += part.shape[1]
+        return self.probs.tolist(), torch.cat(parts, dim=1).tolist(), layout
+
 
 def observation_tensors(steps: list[WorldStep]) -> tuple[Tensor, Tensor, Tensor]:
     """Windows (B, 2, 55, 55), raw proprioception (B, 16) and reset flags (B,) from B world steps."""
-    windows = torch.from_numpy(np.stack([np.stack([s.fine, s.coarse]) for s in steps]).astype(np.float32))
-    proprio = torch.from_numpy(np.stack([s.proprio for s in steps]).astype(np.float32))
-    return windows, proprio, torch.tensor([s.reset for s in steps])
+    windows = np.empty((len(steps), 2, *steps[0].fine.shape), np.float32)  # filled in place: one copy per window
+    proprio = np.empty((len(steps), len(steps[0].proprio)), np.float32)
+    for i, s in enumerate(steps):
+        windows[i, 0], windows[i, 1], proprio[i] = s.fine, s.coarse, s.proprio
+    return torch.from_numpy(windows), torch.from_numpy(proprio), torch.tensor([s.reset for s in steps])
 
 
 def learner_step(
@@ -324,39 +342,40 @@ def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: flo
                  trial: int = 0) -> dict[str, float]:
     """Per-iteration scalars of one trial of the batch for the metrics window (``steps``: one per trial).
 
-    The tensors go to NumPy once and the scalars are taken there: a torch op and a ``float()`` per scalar cost more
-    than the arithmetic (docs/speed.md, "The non-GEMM work of a training iteration")."""
+    The tensors come to the host once per decision (:attr:`Decision.host_scalars`) and the scalars are taken in
+    Python: a torch or NumPy call per scalar costs more than the arithmetic, the more so in the loop, where the
+    learner's large products have just emptied the caches (docs/speed.md, "Stop 42")."""
     s = steps[trial]
-    err = s.target_velocity_deg - s.eye_velocity_deg
-    probs = decision.probs[trial].double().cpu().numpy()  # (2, 11)
-    ent = -(probs * np.log(np.maximum(probs, 1e-12))).sum(-1)  # as control.policy.entropy, in float64
-    td = float(decision.td_error[trial])
+    all_probs, scalars, layout = decision.host_scalars
+    probs, values = all_probs[trial], scalars[trial]  # [pan, tilt] x 11; [reward, TD error, diagnostics...]
+    (target_pan, target_tilt), (eye_pan, eye_tilt) = s.target_velocity_deg.tolist(), s.eye_velocity_deg.tolist()
+    slip_pan, slip_tilt = target_pan - eye_pan, target_tilt - eye_tilt
+    # as control.policy.entropy, in float64
+    ent = [-sum(p * math.log(max(p, 1e-12)) for p in axis) for axis in probs]
+    td = values[1]
     row = {
-        "reward": float(decision.reward[trial]),
-        "slip_sq": float(err @ err) / 2,
-        "at_velocity_limit": float(np.any(np.abs(s.eye_velocity_deg) >= velocity_limit - 1e-6)),
-        "entropy_pan": float(ent[0]),
-        "entropy_tilt": float(ent[1]),
-        "pmax": float(probs.max(-1).mean()),
-        "p_no_op": float(probs[:, NO_OP].mean()),
+        "reward": values[0],
+        "slip_sq": (slip_pan * slip_pan + slip_tilt * slip_tilt) / 2,
+        "at_velocity_limit": float(max(abs(eye_pan), abs(eye_tilt)) >= velocity_limit - 1e-6),
+        "entropy_pan": ent[0],
+        "entropy_tilt": ent[1],
+        "pmax": (max(probs[0]) + max(probs[1])) / 2,
+        "p_no_op": (probs[0][NO_OP] + probs[1][NO_OP]) / 2,
         "action_pan": float(decision.actions[trial, 0]),
         "action_tilt": float(decision.actions[trial, 1]),
         "td_error_sq": td * td,
-        "target_speed_sq": float(s.target_velocity_deg @ s.target_velocity_deg) / 2,
+        "target_speed_sq": (target_pan * target_pan + target_tilt * target_tilt) / 2,
     }
     # closed-loop gain: the expected acceleration against the ideal one (the slip of what the gaze falls on, just
     # seen), as window moments
-    expected = (probs * ACCELERATIONS).sum(-1)
-    seen = s.foveated_slip_deg()
-    row["gaze_on_hand"] = float(np.linalg.norm(s.gaze_on_palm_m) <= ON_HAND_RADIUS_M)
+    seen = s.foveated_slip_deg().tolist()
+    row["gaze_on_hand"] = float(math.hypot(*s.gaze_on_palm_m.tolist()) <= ON_HAND_RADIUS_M)
     for axis, name in enumerate(("pan", "tilt")):
-        ideal, exp_a = float(seen[axis]), float(expected[axis])
+        ideal, exp_a = seen[axis], sum(p * a for p, a in zip(probs[axis], ACTIONS_DEG, strict=True))
         row.update({f"_m_ideal_{name}": ideal, f"_m_expected_{name}": exp_a, f"_m_ideal_sq_{name}": ideal * ideal,
                     f"_m_expected_sq_{name}": exp_a * exp_a, f"_m_cross_{name}": ideal * exp_a})
-    for k, v in decision.diagnostics.items():  # (B, ...) per trial
-        if k != "td_error" and v.numel() > 0:
-            values = v[trial].reshape(-1).tolist()  # a few numbers: a Python mean is faster than any array's
-            row[k] = float(sum(values)) / len(values)
+    for name, start, size in layout:  # a few numbers each: a Python mean is faster than any array's
+        row[name] = float(sum(values[start:start + size])) / size
     return row
 
 
