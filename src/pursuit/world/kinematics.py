@@ -189,12 +189,18 @@ class Kinematics:
         pan (inner) about the tilted camera y axis, so the optical axis is (sin p, -cos p sin t, cos p cos t) in
         the zero-pose camera frame (checked against the numerical solution in the tests).
         """
-        zero = self._zero_eye
-        d = np.einsum("ji,bj->bi", zero[:3, :3], np.atleast_2d(np.asarray(point_world, np.float64)) - zero[:3, 3])
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        pan = np.arcsin(np.clip(d[:, 0], -1.0, 1.0))
-        tilt = np.arctan2(-d[:, 1], d[:, 2])
-        return np.degrees(np.stack([pan, tilt], axis=-1))
+        point = np.atleast_2d(np.asarray(point_world, np.float64))
+
+        def compute() -> np.ndarray:
+            zero = self._zero_eye
+            d = np.einsum("ji,bj->bi", zero[:3, :3], point - zero[:3, 3])
+            d /= np.linalg.norm(d, axis=-1, keepdims=True)
+            pan = np.arcsin(np.clip(d[:, 0], -1.0, 1.0))
+            tilt = np.arctan2(-d[:, 1], d[:, 2])
+            return np.degrees(np.stack([pan, tilt], axis=-1))
+
+        # a world step asks for the same target's angles twice (before the arm moves, and as the last step's target)
+        return self._cached("gaze angles", (point,), compute)
 
     @property
     def eye_centre(self) -> np.ndarray:

@@ -212,7 +212,10 @@ class MujocoRenderer(SceneRenderer):
 
     def _move_plane(self) -> None:
         self.data.mocap_pos[0] = self._plane[0]
-        self.data.mocap_quat[0] = _quat_wxyz(plane_rotation(self._plane[1]))
+        normal = self._plane[1].tobytes()
+        if getattr(self, "_plane_quat", (None,))[0] != normal:  # the plane turns rarely, and moves at every step
+            self._plane_quat = (normal, _quat_wxyz(plane_rotation(self._plane[1])))
+        self.data.mocap_quat[0] = self._plane_quat[1]
 
     def set_texture(self, image: np.ndarray) -> None:
         """See :meth:`Renderer.set_texture`. A texture that fits the plane texture's allocation in the model (the
