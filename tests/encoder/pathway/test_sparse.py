@@ -62,3 +62,23 @@ def test_step_shapes_unit_columns_and_learning():
     assert torch.allclose(st.dictionary.norm(dim=1), torch.ones(2, 32), atol=1e-5)
     assert err < first  # the dictionary adapts to the repeated inputs
     assert (sc.recon_reward(z, out.residual) <= 0).all()
+
+
+def test_every_sample_learning_takes_the_fused_step_equal_to_the_weighted_one():
+    """With no mask (or all streams learning) the step is one fused product-add with the weight 1/(B·P) folded in;
+    it equals the weighted step that a mask takes, to float32 round-off, and a mask that drops one trial's samples
+    moves the dictionary as the kept trial's samples alone do."""
+    g = torch.Generator().manual_seed(4)
+    cfg = sc.SparseConfig()
+    st = sc.init_sparse(cfg, 2, 200, g)
+    z = sc.patch_pairs(extract_patches(torch.rand(2, 2, 55, 55, generator=g)),
+                       extract_patches(torch.rand(2, 2, 55, 55, generator=g)))
+    fused = sc.sparse_step(cfg, st, z)[1].dictionary
+    assert torch.equal(sc.sparse_step(cfg, st, z, torch.tensor([True, True]))[1].dictionary, fused)
+    out = sc.sparse_step(cfg, st, z)[0]
+    r, a = out.residual.transpose(0, 1).flatten(1, 2), out.coef.transpose(0, 1).flatten(1, 2)
+    weighted = st.dictionary + cfg.lr * (r / r.shape[1]).transpose(1, 2) @ a
+    weighted = weighted / weighted.norm(dim=1, keepdim=True)
+    assert torch.allclose(fused, weighted, atol=1e-6) and not torch.equal(fused, st.dictionary)
+    kept = sc.sparse_step(cfg, st, z, torch.tensor([True, False]))[1].dictionary
+    assert torch.allclose(kept, sc.sparse_step(cfg, st, z[:1])[1].dictionary, atol=1e-6)
