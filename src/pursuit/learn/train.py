@@ -230,12 +230,12 @@ def _iterate(trials: Trials, state: TrainState, pool: LocalWorlds, sinks: list[M
                 # encode; reward r(t) of the previous action; actor-critic update; a(t)
                 decision, finish = learner_decide(cfg.learner, state.learners[g], windows, proprio, reset,
                                                   act=it >= tcfg.controller_start_it)
-                for k, i in enumerate(members):
-                    state.windows[i].add(**step_metrics(decision, [pool.steps[j] for j in members],
-                                                        cfg.world.eye.velocity_limit_deg, trial=k))
+                steps = [pool.steps[j] for j in members]  # t's, before the worlds move on
             with state.clock.timing("world"):
                 pool.start(members, decision.actions)  # eye moves (Eq. 1), the arm babbles, the next frames render
             with state.clock.timing("learner"):  # in world processes, this runs while they render
+                for k, i in enumerate(members):
+                    state.windows[i].add(**step_metrics(decision, steps, cfg.world.eye.velocity_limit_deg, trial=k))
                 state.learners[g] = finish()  # predictor and stage-2 steps, ψ, entropy step
                 _check_finite(trials, members, it, state.learners[g], decision)
         state.iteration = done = it + 1
