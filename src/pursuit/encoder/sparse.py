@@ -142,17 +142,18 @@ def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,
                        features=coef.square().mean(dim=2).flatten(1))
     if not cfg.learn:
         return out, st
-    if learn_mask is None or bool(learn_mask.all()):
-        # every sample weighs 1/(B·P): the weight goes into the step, and the step is one fused product-add
-        # (docs/speed.md, "Stop 42"; equal to the weighted form below to float32 round-off, tested)
-        learns = torch.ones(s, dtype=torch.bool, device=z.device)
+    w = torch.ones(b, s, device=z.device) if learn_mask is None else learn_mask.to(z.dtype)
+    w = w[:, None].expand(-1, s) if w.dim() == 1 else w
+    learns = w.sum(0) > 0  # (S,)
+    if not bool(learns.any()):
+        return out, st
+    if b == 1 or learn_mask is None or bool(learn_mask.all()):
+        # every sample of a learning scale weighs 1/(B·P) (with one env, a scale either learns or keeps its
+        # dictionary below): the weight goes into the step, and the step is one fused product-add, the same for a
+        # trial whatever the trials beside it (docs/speed.md, "Stop 42"; the weighted form's result to float32
+        # round-off, tested)
         dd = torch.baddbmm(st.dictionary, r.transpose(1, 2), a, alpha=cfg.lr / (b * p))  # (S,D,K)
     else:
-        w = learn_mask.to(z.dtype)
-        w = w[:, None].expand(-1, s) if w.dim() == 1 else w
-        learns = w.sum(0) > 0  # (S,)
-        if not bool(learns.any()):
-            return out, st
         w = (w / (w.sum(0) * p).clamp_min(1.0)).transpose(0, 1).repeat_interleave(p, dim=1)  # (S,BP) patch-mean weights
         dd = st.dictionary + cfg.lr * (r * w[..., None]).transpose(1, 2) @ a  # (S,D,K)
     # unit columns; the norm over the middle axis as a sum of squares: torch's norm kernel there is 3-5x slower

@@ -6,8 +6,6 @@ coarse = the 110x110 window reduced 2x by one Gaussian-pyramid step (22 deg, 0.4
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 CENTRE_WINDOW_PX = 110  # the centre of the eye image that the world renders; the coarse fovea is it reduced 2x
@@ -35,34 +33,18 @@ def pyramid_reduce(image: np.ndarray) -> np.ndarray:
     Edges are reflected, as in the AEC code's ``impyramid(..., 'reduce')`` (docs/model.md §1); the blur
     removes the energy above the new Nyquist frequency so the 2x subsampling does not alias.
 
-    The blur, the subsampling and the reflected edges are linear in the image, so they are one (H/2 x H) matrix on
-    the left and one (W x W/2) on the right: two small products instead of a padded copy and twenty strided
-    multiply-adds (a third of the time, within 1 float32 ulp of them; docs/speed.md, "Stop 42").
-
     Args:
         image: (..., H, W) float32, H and W even.
 
     Returns:
         (..., H/2, W/2) float32.
     """
-    h, w = image.shape[-2:]
-    return (_reduce_matrix(h) @ np.asarray(image, np.float32) @ _reduce_matrix(w).T).astype(np.float32, copy=False)
-
-
-@functools.lru_cache(maxsize=8)
-def _reduce_matrix(n: int) -> np.ndarray:
-    """(n/2, n) float32: row o holds the binomial taps at 2o-2 .. 2o+2, folded back at the edges ("reflect": -1 is 1,
-    n is n-2), so that M @ x is the blurred, subsampled x along that axis."""
-    if n % 2 or n < 3:
-        raise ValueError(f"pyramid_reduce needs an even size of at least 4 pixels, got {n}")
-    matrix = np.zeros((n // 2, n), np.float64)
-    for out in range(n // 2):
-        for tap, weight in enumerate(_BINOMIAL5.astype(np.float64)):
-            j = abs(2 * out + tap - 2)  # reflect at the start
-            matrix[out, j if j < n else 2 * (n - 1) - j] += weight  # and at the end
-    matrix = matrix.astype(np.float32)
-    matrix.setflags(write=False)  # cached and shared: read-only
-    return matrix
+    pad = [(0, 0)] * (image.ndim - 2) + [(2, 2), (2, 2)]
+    padded = np.pad(image, pad, mode="reflect")
+    k = _BINOMIAL5
+    # separable blur, evaluated only at the kept rows/columns (half the work of a full blur)
+    rows = sum(k[i] * padded[..., i : i + image.shape[-2] : 2, :] for i in range(5))
+    return sum(k[i] * rows[..., :, i : i + image.shape[-1] : 2] for i in range(5)).astype(np.float32)
 
 
 def coarse_window(window: np.ndarray) -> np.ndarray:

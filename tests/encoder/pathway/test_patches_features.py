@@ -3,7 +3,6 @@
 from dataclasses import replace
 
 import numpy as np
-import pytest
 import torch
 
 from pursuit.encoder import features as feat
@@ -142,25 +141,3 @@ def test_whitening_off_is_the_z_score():
     x = torch.randn(1, 5, generator=g)
     assert st.cov is None and st.whitener is None
     assert torch.equal(feat.normalise(cfg, st, x), feat.normalise(cfg_w, st, x))  # no whitener yet: z-score
-
-
-def _pyramid_reduce_by_taps(image: np.ndarray) -> np.ndarray:
-    """The reduce step written out: reflect-pad by 2, the five binomial taps along each axis at the kept pixels."""
-    k = np.array([1.0, 4.0, 6.0, 4.0, 1.0], np.float32) / 16.0
-    padded = np.pad(image, [(0, 0)] * (image.ndim - 2) + [(2, 2), (2, 2)], mode="reflect")
-    rows = sum(k[i] * padded[..., i:i + image.shape[-2]:2, :] for i in range(5))
-    return sum(k[i] * rows[..., :, i:i + image.shape[-1]:2] for i in range(5))
-
-
-def test_pyramid_reduce_equals_the_padded_taps_to_an_ulp():
-    rng = np.random.default_rng(3)
-    for shape in [(110, 110), (4, 110, 110), (2, 3, 8, 12)]:
-        image = rng.random(shape, dtype=np.float32)
-        out, want = pyramid_reduce(image), _pyramid_reduce_by_taps(image)
-        assert out.shape == want.shape and out.dtype == np.float32
-        assert np.abs(out - want).max() <= 2 * np.spacing(np.float32(1.0)), shape
-
-
-def test_pyramid_reduce_rejects_an_odd_size():
-    with pytest.raises(ValueError, match="even size"):
-        pyramid_reduce(np.zeros((11, 10), np.float32))

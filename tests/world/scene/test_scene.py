@@ -120,9 +120,12 @@ def test_each_step_computes_the_hand_and_eye_poses_once(world, monkeypatch):
     from pursuit.world.kinematics import Kinematics
 
     assert world.kin is world.renderer.kin
+    world.start(0)
+    world.observe()
     calls = []
     real_fk = Kinematics._fk
     monkeypatch.setattr(Kinematics, "_fk", lambda self, *a, **k: calls.append(1) or real_fk(self, *a, **k))
-    steps = run(world, 40)
+    rng = np.random.default_rng(1)
+    steps = [world.step(rng.integers(0, 11, size=2)) for _ in range(40)]
     assert {s.session_type for s in steps} == {1, 2}
-    assert len(calls) <= 2 * 41
+    assert len(calls) <= 2 * 40
