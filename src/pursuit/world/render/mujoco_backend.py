@@ -83,6 +83,7 @@ class MujocoRenderer(SceneRenderer):
         self.gl = mujoco.GLContext(*_MAX_PX)
         self.gl.make_current()
         self._plane = [np.asarray(x, np.float64) for x in self.DEFAULT_PLANE]
+        self._plane_quat: tuple[bytes | None, np.ndarray | None] = (None, None)  # (normal's bytes, its quaternion)
         self._tex = np.full((8, 8), 128, np.uint8)
         self._hand_tile: np.ndarray | None = None  # (512, 512) grey in [0, 1], made on first use
         self.ctx, self.model, self._tex_capacity = None, None, 0
@@ -213,7 +214,7 @@ class MujocoRenderer(SceneRenderer):
     def _move_plane(self) -> None:
         self.data.mocap_pos[0] = self._plane[0]
         normal = self._plane[1].tobytes()
-        if getattr(self, "_plane_quat", (None,))[0] != normal:  # the plane turns rarely, and moves at every step
+        if self._plane_quat[0] != normal:  # the plane turns rarely, and moves at every step
             self._plane_quat = (normal, _quat_wxyz(plane_rotation(self._plane[1])))
         self.data.mocap_quat[0] = self._plane_quat[1]
 
