@@ -210,13 +210,13 @@ def test_the_average_of_theta_follows_theta_without_changing_it():
     assert evaluated_theta(averaged, avg) is avg.theta_average and evaluated_theta(base, avg) is avg.theta
 
 
-@pytest.mark.parametrize("n_trials", [1, 3])
-def test_one_backpropagation_gives_both_gradients_bit_for_bit(n_trials):
+@pytest.mark.parametrize(("n_trials", "temperature"), [(1, 1.0), (3, 1.0), (3, 0.7), (2, 2.3)])
+def test_one_backpropagation_gives_both_gradients_bit_for_bit(n_trials, temperature):
     """ψ and ∇H from one back-propagation of the stacked logit gradients equal the two separate ones exactly, at the
     paper's sizes, and ψ (kept for the next step) does not hold the other's memory."""
     from pursuit.control.policy import entropy_gradient, log_prob_and_entropy_gradients
 
-    cfg = ActorConfig()
+    cfg = ActorConfig(temperature=temperature)
     gen = torch.Generator().manual_seed(5)
     theta = init_actor(cfg, n_trials, gen) + 0.1 * torch.randn(n_trials, 2, 1, generator=gen)
     fwd = actor_forward(cfg, theta, torch.randn(n_trials, 512, generator=gen), torch.randn(n_trials, 16, generator=gen))

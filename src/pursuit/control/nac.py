@@ -158,8 +158,8 @@ def _ema_rate(cfg: NacConfig, n: Tensor, dtype: torch.dtype) -> Tensor:
     return (n + 1).to(dtype).reciprocal().clamp_min(cfg.norm_ema_rate)
 
 
-def _ema(cfg: NacConfig, ema: Tensor, value: Tensor, n: Tensor, rate: Tensor | None = None) -> Tensor:
-    rate = _ema_rate(cfg, n, value.dtype) if rate is None else rate
+def _ema(ema: Tensor, value: Tensor, rate: Tensor) -> Tensor:
+    """One step of a running average at ``rate`` (:func:`_ema_rate`)."""
     return ema + rate * (value - ema)
 
 
@@ -185,16 +185,16 @@ def nac_update(
         The new state and diagnostics (δ, ‖w‖) per trial.
     """
     n = state.n_updates
-    rate = _ema_rate(cfg, n, features.dtype)  # the three averages share it
+    rate = _ema_rate(cfg, n, features.dtype)  # every running average shares it (all float32, as the features)
     f_sq = (features_prev**2).sum(-1) + 1.0  # +1: the bias input
-    f_ema = _ema(cfg, state.feature_sq_ema, f_sq, n, rate)
+    f_ema = _ema(state.feature_sq_ema, f_sq, rate)
     avg = state.average_reward + cfg.average_reward_step * (reward - state.average_reward)
     value, value_prev = critic_value(state, torch.stack([features, features_prev]))  # one pass, the same sums
     delta = reward - avg + cfg.discount * value - value_prev
     alpha_v = cfg.critic_step / torch.maximum(f_ema, f_sq)
     f_aug = torch.cat([features_prev, torch.ones_like(features_prev[:, :1])], dim=-1)
     critic = state.critic + (alpha_v * delta)[:, None] * f_aug
-    td_sq = _ema(cfg, state.td_sq_ema, delta.square(), n, rate)
+    td_sq = _ema(state.td_sq_ema, delta.square(), rate)
     actor_delta = delta / td_sq.sqrt().clamp_min(1e-6) if cfg.td_normalise else delta
     rule = _actor_rule_step(cfg, state, features_prev, psi_prev, actions_prev, actor_delta, rate)
     alpha_p = actor_step_now(cfg, n).to(state.theta.dtype)[:, None, None]
@@ -237,10 +237,10 @@ def _actor_rule_step(cfg: NacConfig, state: NacState, features_prev: Tensor, psi
     """The actor rule's part of :func:`nac_update`: the advantage fit (ψᵀw, or the expected rule's model) and what θ
     climbs at this update. ``rate`` (B,) is the averages' rate (:func:`_ema_rate`)."""
     if cfg.actor_rule == "expected":  # the model learns here; θ climbs it at the states it acts in (control/blind.py)
-        model, model_ema, model_fit = _fit_action_model(cfg, state, features_prev, actions_prev, actor_delta)
+        model, model_ema, model_fit = _fit_action_model(cfg, state, features_prev, actions_prev, actor_delta, rate)
         return _RuleStep(state.advantage, 0.0, state.psi_sq_ema, model, model_ema, model_fit[:, 0])
     psi_sq = (psi_prev**2).sum((-2, -1))
-    psi_ema = _ema(cfg, state.psi_sq_ema, psi_sq, state.n_updates, rate)
+    psi_ema = _ema(state.psi_sq_ema, psi_sq, rate)
     fit = (psi_prev * state.advantage).sum(-1)  # (B, 2)
     if cfg.joint_axes:
         fit = fit.sum(-1, keepdim=True).expand(-1, N_AXES)
@@ -255,16 +255,17 @@ def _actor_rule_step(cfg: NacConfig, state: NacState, features_prev: Tensor, psi
 
 
 def _fit_action_model(cfg: NacConfig, state: NacState, features_prev: Tensor, actions_prev: Tensor | None,
-                      target: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+                      target: Tensor, rate: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """One normalised LMS step of the advantage model towards ``target`` (B,), the TD error of (s_prev, a_prev):
     [u; c] ← [u; c] + α_q (δ − Σ_k x_kᵀ[u_k; c_k]) x, α_q = α_q0 / max(E‖x‖², ‖x‖²), x = x(s_prev, a_prev) of
     :func:`action_model_inputs` (both axes at once: δ is fitted by the sum of the two axes' advantages).
-    Returns the new model (B, 2, n_features + 11), E‖x‖² (B,) and the fit before the step, Â(s_prev, a_prev) (B, 2)."""
+    ``rate`` (B,): the running averages' rate (:func:`_ema_rate`). Returns the new model (B, 2, n_features + 11),
+    E‖x‖² (B,) and the fit before the step, Â(s_prev, a_prev) (B, 2)."""
     if actions_prev is None:
         raise ValueError("actor_rule = 'expected' needs actions_prev, the actions taken in s_prev")
     x = action_model_inputs(features_prev, actions_prev)
     x_sq = x.square().sum((-2, -1))
-    x_ema = _ema(cfg, state.action_sq_ema, x_sq, state.n_updates)
+    x_ema = _ema(state.action_sq_ema, x_sq, rate)
     fit = (x * state.action_model).sum((-2, -1))
     alpha_q = cfg.action_model_step / torch.maximum(x_ema, x_sq)
     model = state.action_model + (alpha_q * (target - fit))[:, None, None] * x

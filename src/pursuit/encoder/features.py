@@ -175,11 +175,11 @@ def proprio_features(cfg: NormConfig, st: NormState, raw: Tensor) -> tuple[Tenso
     """
     st = update_norm(cfg, st, raw)
     phi_p = normalise(cfg, st, raw)
-    return phi_p, phi_p.index_select(1, _predictor_input_index(str(phi_p.device))), st
+    return phi_p, phi_p.index_select(1, _predictor_input_index(phi_p.device)), st
 
 
 @functools.lru_cache(maxsize=8)
-def _predictor_input_index(device: str) -> Tensor:
+def _predictor_input_index(device: torch.device) -> Tensor:
     """:data:`PREDICTOR_INPUT_IDX` as an index tensor on ``device``: index_select with it takes 2 µs, indexing with
     the Python list 10 µs (it builds the index anew at every call)."""
     return torch.tensor(PREDICTOR_INPUT_IDX, device=device)

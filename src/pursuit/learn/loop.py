@@ -207,12 +207,14 @@ class Decision:
         """For :func:`step_metrics`, from one host copy for all trials: probs as (B, 2, 11) nested lists; per trial the
         reward, the TD error and every diagnostic's entries as Python floats (each exactly as ``float()`` of it);
         and each diagnostic's name, first index and size in those lists. A torch operation and a host read per
-        scalar cost more than the metrics' arithmetic (docs/speed.md, "Stop 42")."""
+        scalar cost more than the metrics' arithmetic (docs/speed.md, "Stop 42"). Computed at the first read and
+        kept: read it once the decision is final (nothing writes into a decision's tensors after
+        :func:`learner_decide`)."""
         n, layout, parts, start = len(self.reward), [], [self.reward[:, None], self.td_error[:, None]], 2
         for name, value in self.diagnostics.items():
             if name != "td_error" and value.numel() > 0:
-                part = value.reshape(n, -1)  # float32 stays float32; other types go to float64, which holds them
-                parts.append(part if part.dtype == torch.float32 else part.double())
+                part = value.reshape(n, -1).to(self.reward.device)  # float32 stays float32; other types go to
+                parts.append(part if part.dtype == torch.float32 else part.double())  # float64, which holds them
                 layout.append((name, start, part.shape[1]))
                 start += part.shape[1]
         return self.probs.tolist(), torch.cat(parts, dim=1).tolist(), layout
@@ -369,7 +371,7 @@ def step_metrics(decision: Decision, steps: list[WorldStep], velocity_limit: flo
     # closed-loop gain: the expected acceleration against the ideal one (the slip of what the gaze falls on, just
     # seen), as window moments
     seen = s.foveated_slip_deg().tolist()
-    row["gaze_on_hand"] = float(math.hypot(*s.gaze_on_palm_m.tolist()) <= ON_HAND_RADIUS_M)
+    row["gaze_on_hand"] = float(s.gaze_to_palm_m() <= ON_HAND_RADIUS_M)
     for axis, name in enumerate(("pan", "tilt")):
         ideal, exp_a = seen[axis], sum(p * a for p, a in zip(probs[axis], ACTIONS_DEG, strict=True))
         row.update({f"_m_ideal_{name}": ideal, f"_m_expected_{name}": exp_a, f"_m_ideal_sq_{name}": ideal * ideal,

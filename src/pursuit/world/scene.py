@@ -95,10 +95,15 @@ class WorldStep:
     eye_velocity_deg: np.ndarray
     gaze_on_palm_m: np.ndarray
 
+    def gaze_to_palm_m(self) -> float:
+        """Distance (m) from the palm centre to where the optical axis meets the palm plane; NaN when it misses the
+        plane. The one test of "on the hand" for the slip below and the ``gaze_on_hand`` metric."""
+        return float(np.linalg.norm(self.gaze_on_palm_m))
+
     def foveated_slip_deg(self, on_hand_radius_m: float = ON_HAND_RADIUS_M) -> np.ndarray:
         """(2,) slip of what the gaze falls on, deg/sample: the target's (v_target − v_eye) in type-1 sessions and
         while the gaze is within ``on_hand_radius_m`` of the palm centre, else the still plane's (−v_eye)."""
-        if self.session_type == 2 and float(np.linalg.norm(self.gaze_on_palm_m)) > on_hand_radius_m:
+        if self.session_type == 2 and self.gaze_to_palm_m() > on_hand_radius_m:
             return -np.asarray(self.eye_velocity_deg, float)
         return np.asarray(self.target_velocity_deg, float) - np.asarray(self.eye_velocity_deg, float)
 
