@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
+from pursuit.encoder.reductions import pair_sum
 
 # Layout of phi_p (16): [theta_a (4), dtheta_a (4), ddtheta_a (4), theta_e (2), dtheta_e (2)].
 PROPRIO_DIM = 16
@@ -45,7 +46,7 @@ def reward(p1: Tensor, p1_prev: Tensor) -> Tensor:
         (B,) reward, <= 0 (>= -4 S/2 for unit-norm patches).
     """
     d = (p1 - p1_prev).square_()  # squared in place while contiguous: a product of strided halves is ~4x slower
-    e = (d[..., 0] + d[..., 1]).amax(dim=-1).mean(dim=-1)  # (B,S); the pair's sum, not a size-2 reduction
+    e = pair_sum(d).amax(dim=-1).mean(dim=-1)  # (B,S)
     return -0.5 * e.sum(dim=-1)
 
 

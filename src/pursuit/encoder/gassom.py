@@ -37,7 +37,7 @@ from torch import Tensor
 
 from pursuit.config import ConfigError, Validated, param
 from pursuit.encoder.geometry import lattice_dist2, lattice_distance_table, orthonormalise, weighted_outer_sum
-from pursuit.encoder.reductions import argmax_last
+from pursuit.encoder.reductions import argmax_last, pair_sum
 
 _EPS = 1e-8
 _LOG_TINY = -60.0  # log of the smallest neighbourhood weight kept (see neighbourhood)
@@ -168,7 +168,7 @@ def project(state: GassomState, x: Tensor) -> Tensor:
 def energy(proj: Tensor) -> Tensor:
     """Squared projection lengths q = ‖p‖² (the complex-cell energy, Eq. 5's summand): (...,N,K) -> (...,N)."""
     if proj.shape[-1] == 2:  # same float32 result; a strided size-2 reduction is ~4x slower
-        return (squares := proj.square())[..., 0] + squares[..., 1]  # one contiguous pass, then the pair's sum
+        return pair_sum(proj.square())
     return proj.pow(2).sum(-1)
 
 

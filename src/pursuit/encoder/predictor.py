@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from pursuit.config import Validated, param
+from pursuit.encoder.reductions import pair_sum
 
 _IDENTITY_2X2 = (1.0, 0.0, 0.0, 1.0)  # row-major [alpha, beta, gamma, delta] of Eq. 3
 
@@ -155,7 +156,7 @@ def _step_size(cfg: PredictorConfig, p_prev: Tensor, hidden: Tensor, u: Tensor, 
     if cfg.step_rule == "plain":
         shape = (p_prev.shape[1], p_prev.shape[3], 1, 1)  # (S,N,1,1)
         return torch.full(shape, cfg.eta0, device=p_prev.device, dtype=p_prev.dtype)
-    power = (w[:, :, None] * _pair_sum(p_prev.square()).sum(2)).sum(0) / p_prev.shape[2]  # (S,N) env-weighted
+    power = (w[:, :, None] * pair_sum(p_prev.square()).sum(2)).sum(0) / p_prev.shape[2]  # (S,N) env-weighted
     if cfg.step_rule == "global":
         power = power.mean(-1, keepdim=True).expand_as(power)  # per scale: trials along S stay independent
         return (cfg.eta0 / (2 * power).clamp_min(cfg.power_floor))[..., None, None]
@@ -221,19 +222,14 @@ def update_predictor(
     return replace(state, w1=w1, b1=b1, w2=w2, b2=b2, step=state.step + learns.to(state.step.dtype))
 
 
-def _pair_sum(z: Tensor) -> Tensor:
-    """z[..., 0] + z[..., 1]: (..., 2) -> (...)."""
-    return z[..., 0] + z[..., 1]
-
-
 def cosine(a: Tensor, b: Tensor, eps: float = 1e-24, b_sq: Tensor | None = None) -> Tensor:
     """Cosine similarity of 2-vectors along the last axis: (..., 2), (..., 2) -> (...); ``b_sq`` (...) is |b|² when
     the caller already has it (the same rounding as computing it here).
 
     Products on the interleaved pairs, then one strided sum per pair: a reduction over a trailing axis of size 2 is
     a slow strided kernel on a CPU, and a product of strided halves is slower than one contiguous product."""
-    b_sq = _pair_sum(b.square()) if b_sq is None else b_sq
-    return _pair_sum(a * b) * torch.rsqrt((_pair_sum(a.square()) * b_sq).clamp_min(eps))
+    b_sq = pair_sum(b.square()) if b_sq is None else b_sq
+    return pair_sum(a * b) * torch.rsqrt((pair_sum(a.square()) * b_sq).clamp_min(eps))
 
 
 def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -246,7 +242,7 @@ def prediction_gain(p_hat: Tensor, p_prev: Tensor, p: Tensor, mask: Tensor | Non
     Returns:
         (S,) mean over envs, patches and nodes. Compare with a zero-input control (docs/tuning.md §10.2).
     """
-    p_sq = _pair_sum(p.square())  # |p|², shared by both cosines
+    p_sq = pair_sum(p.square())  # |p|², shared by both cosines
     gain = (cosine(p_hat, p, b_sq=p_sq) - cosine(p_prev, p, b_sq=p_sq)).mean(dim=(2, 3))  # (B,S)
     if mask is None:
         return gain.mean(0)

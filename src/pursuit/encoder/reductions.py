@@ -18,6 +18,15 @@ def numpy_can_take(x: Tensor) -> bool:
     return x.device.type == "cpu" and not x.requires_grad and x.dtype in (torch.float32, torch.float64)
 
 
+def pair_sum(z: Tensor) -> Tensor:
+    """z[..., 0] + z[..., 1]: (..., 2) -> (...), the sum over a trailing pair axis.
+
+    A reduction over a trailing axis of size 2 is a slow strided kernel on a CPU, and a product of two strided
+    halves runs it twice: square or multiply the contiguous tensor first, then add its halves once (the same
+    rounding as the component form, docs/speed.md, "Stop 41")."""
+    return z[..., 0] + z[..., 1]
+
+
 def argmax_last(x: Tensor, keepdim: bool = False) -> Tensor:
     """``x.argmax(-1, keepdim)``, equal to it (the first maximum's index, a NaN counting as the maximum), int64.
 
