@@ -76,8 +76,9 @@ def matching_pursuit(dictionary: Tensor, x: Tensor, n_active: int) -> Tensor:
     c = x @ dictionary  # (S,R,K), ours: updated in place below
     gram = dictionary.transpose(1, 2) @ dictionary  # (S,K,K), symmetric: row j is G[:, j]
     picks, coefs = (_pursuit_steps_numpy if numpy_can_take(c) else _pursuit_steps)(c, gram, n_active)
-    # a_j += c_j in pursuit order, in one pass (scatter_add accumulates along the index in order)
-    return torch.zeros_like(c).scatter_add_(-1, picks, coefs)
+    # a_j += c_j in pursuit order, in one pass (scatter_add accumulates along the index in order), into c's memory:
+    # the residual correlations are not needed after the pursuit
+    return c.zero_().scatter_add_(-1, picks, coefs)
 
 
 def _pursuit_steps(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor, Tensor]:
@@ -106,16 +107,19 @@ def _pursuit_steps_numpy(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor
     corr = c.numpy().reshape(s * r, k)  # a view: c is updated in place, as in the torch form
     gram_rows = gram.numpy().reshape(s * k, k)
     row_offset = np.repeat(np.arange(s) * k, r)  # (S·R,) where each row's scale begins in gram_rows
-    every = np.arange(s * r)
+    row_start = np.arange(s * r) * k  # (S·R,) where each row begins in the flat correlations
+    flat = corr.reshape(-1)  # a view
     magnitude, rows = np.empty_like(corr), np.empty_like(corr)
     picks = np.empty((n_active, s * r), np.int64)
     coefs = np.empty((n_active, s * r), corr.dtype)
+    at = np.empty(s * r, np.int64)  # the gathers' indices, one buffer for all steps
     for step in range(n_active):
         j = np.abs(corr, out=magnitude).argmax(-1)  # the first maximum, a NaN counting as the maximum (as torch)
-        picks[step], coefs[step] = j, corr[every, j]
+        picks[step] = j
         # the indices are in range by construction: "clip" skips the bounds check that makes "raise" copy via a
-        # temporary (7 against 19 µs here)
-        np.take(gram_rows, j + row_offset, axis=0, out=rows, mode="clip")
+        # temporary (7 against 19 µs for the rows); a flat take also replaces corr[every, j]'s two-index gather
+        np.take(flat, np.add(j, row_start, out=at), out=coefs[step], mode="clip")
+        np.take(gram_rows, np.add(j, row_offset, out=at), axis=0, out=rows, mode="clip")
         np.multiply(rows, coefs[step][:, None], out=rows)
         np.subtract(corr, rows, out=corr)
     as_steps = (s, r, n_active)
@@ -142,12 +146,15 @@ def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,
                        features=coef.square().mean(dim=2).flatten(1))
     if not cfg.learn:
         return out, st
-    w = torch.ones(b, s, device=z.device) if learn_mask is None else learn_mask.to(z.dtype)
-    w = w[:, None].expand(-1, s) if w.dim() == 1 else w
-    learns = w.sum(0) > 0  # (S,)
-    if not bool(learns.any()):
-        return out, st
-    if b == 1 or learn_mask is None or bool(learn_mask.all()):
+    # every sample learns (the usual case): no mask arithmetic and no host reads beyond this one
+    every = learn_mask is None or bool(learn_mask.all())
+    if not every:
+        w = learn_mask.to(z.dtype)
+        w = w[:, None].expand(-1, s) if w.dim() == 1 else w
+        learns = w.sum(0) > 0  # (S,)
+        if not bool(learns.any()):
+            return out, st
+    if every or b == 1:
         # every sample of a learning scale weighs 1/(B·P) (with one env, a scale either learns or keeps its
         # dictionary below): the weight goes into the step, and the step is one fused product-add, the same for a
         # trial whatever the trials beside it (docs/speed.md, "Stop 42"; the weighted form's result to float32
@@ -158,6 +165,8 @@ def sparse_step(cfg: SparseConfig, st: SparseState, z: Tensor,
         dd = st.dictionary + cfg.lr * (r * w[..., None]).transpose(1, 2) @ a  # (S,D,K)
     # unit columns; the norm over the middle axis as a sum of squares: torch's norm kernel there is 3-5x slower
     dd = dd / dd.square().sum(1, keepdim=True).sqrt_().clamp_min(1e-12)
+    if every:
+        return out, replace(st, dictionary=dd, step=st.step + 1)
     if not bool(learns.all()):
         dd = torch.where(learns[:, None, None], dd, st.dictionary)
     return out, replace(st, dictionary=dd, step=st.step + learns.to(st.step.dtype))
