@@ -256,3 +256,29 @@ def test_mujoco_renderer_closed_before_any_render_frees_its_context_once(mj, rob
     fresh.close()
     assert fresh.gl is None and fresh.ctx is None
     fresh.close()
+
+
+def test_mujoco_framebuffer_fits_the_largest_configured_image_and_its_size_changes_no_image(mj, robot, pose):
+    """The offscreen buffer is as large as the largest image the config asks for (the third-person view here),
+    and a renderer with a larger buffer draws the same window and full eye image bit for bit; an image wider than
+    the 1024 px the buffer used to have renders whole."""
+    from pursuit.world.render.mujoco_backend import MujocoRenderer, framebuffer_px
+
+    assert framebuffer_px(RenderConfig(backend="mujoco")) == (480, 360)
+    assert framebuffer_px(RenderConfig(backend="mujoco", full_width_px=1300, window_px=400)) == (1300, 400)
+    texture = np.random.default_rng(5).random((200, 300)).astype(np.float32)
+    wide = MujocoRenderer(RenderConfig(backend="mujoco", third_person_px=(1100, 800)), robot)
+    try:
+        images = []
+        for r in (mj, wide):
+            r.set_texture(texture)
+            pose(r, OUT_OF_VIEW_ARM)
+            images.append((r.render_window(), r.render_full()))
+        (win_a, full_a), (win_b, full_b) = images
+        assert win_a.std() > 0.05 and np.array_equal(win_a, win_b) and np.array_equal(full_a, full_b)
+        view = wide.render_third_person()
+        assert view.shape == (800, 1100, 3)
+        assert view[:, 1024:].std() > 1.0  # drawn past the old buffer's edge, not left blank
+    finally:
+        wide.close()
+        mj.set_texture(np.full((8, 8), 0.5, np.float32))

@@ -16,7 +16,6 @@ from pursuit.world.dead_leaves import dead_leaves
 from pursuit.world.render.base import RenderConfig, SceneRenderer, plane_rotation
 from pursuit.world.robot import ARM_JOINTS, EYE_JOINTS, EYE_LINK, HAND_LINK, WRIST_JOINTS, RobotModel, load_mesh
 
-_MAX_PX = (1024, 1024)  # offscreen framebuffer; every image we render must fit inside it
 # The hand's texture (docs/controller.md, "The textured hand"): one fixed dead-leaves tile, the same for every run.
 HAND_TILE_PX = 512
 HAND_TILE_M = 0.08  # the tile repeats every 8 cm on the hand's surface
@@ -51,6 +50,14 @@ def _spec_from_urdf(robot: RobotModel):
     return mujoco.MjSpec.from_string(head + sep + block + tail)
 
 
+def framebuffer_px(cfg: RenderConfig) -> tuple[int, int]:
+    """The offscreen framebuffer (width, height): the largest image ``cfg`` has this renderer draw (the window, the
+    full eye image, the third-person view). Its size does not change an image (tested); a smaller one makes each GL
+    context cheaper to create (its 4× multisampled buffers), about 0.05 s of the 0.12 s at 1024 × 1024."""
+    return (max(cfg.window_px, cfg.full_width_px, cfg.third_person_px[0]),
+            max(cfg.window_px, cfg.full_height_px, cfg.third_person_px[1]))
+
+
 def box_texcoords(vertices: np.ndarray, tile_m: float) -> np.ndarray:
     """Box-mapped texture coordinates of a triangle soup.
 
@@ -80,7 +87,8 @@ class MujocoRenderer(SceneRenderer):
     def __init__(self, cfg: RenderConfig, robot: RobotModel):
         super().__init__(cfg, robot)
         mujoco = self.mj = _mujoco()
-        self.gl = mujoco.GLContext(*_MAX_PX)
+        self._framebuffer_px = framebuffer_px(cfg)
+        self.gl = mujoco.GLContext(*self._framebuffer_px)
         self.gl.make_current()
         self._plane = [np.asarray(x, np.float64) for x in self.DEFAULT_PLANE]
         self._plane_quat: tuple[bytes | None, np.ndarray | None] = (None, None)  # (normal's bytes, its quaternion)
@@ -101,7 +109,7 @@ class MujocoRenderer(SceneRenderer):
         mj = self.mj
         self._stale = False
         spec = _spec_from_urdf(self.robot)
-        spec.visual.global_.offwidth, spec.visual.global_.offheight = _MAX_PX
+        spec.visual.global_.offwidth, spec.visual.global_.offheight = self._framebuffer_px
         spec.visual.headlight.active = 0
         spec.body(EYE_LINK).add_camera(name="reye", quat=[0, 1, 0, 0], fovy=60.0)
         self._add_light(spec)
@@ -306,4 +314,4 @@ class MujocoRenderer(SceneRenderer):
         self.gl = None
 
 
-__all__ = ["MujocoRenderer", "box_texcoords"]
+__all__ = ["MujocoRenderer", "box_texcoords", "framebuffer_px"]
