@@ -102,7 +102,8 @@ def _pursuit_steps(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor, Tens
 
 
 def _pursuit_steps_numpy(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor, Tensor]:
-    """:func:`_pursuit_steps` in NumPy on the CPU tensors' memory: the same operations in the same order."""
+    """:func:`_pursuit_steps` in NumPy on the CPU tensors' memory (and one torch product, below): the same
+    operations in the same order."""
     s, r, k = c.shape
     corr = c.numpy().reshape(s * r, k)  # a view: c is updated in place, as in the torch form
     gram_rows = gram.numpy().reshape(s * k, k)
@@ -113,6 +114,10 @@ def _pursuit_steps_numpy(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor
     picks = np.empty((n_active, s * r), np.int64)
     coefs = np.empty((n_active, s * r), corr.dtype)
     at = np.empty(s * r, np.int64)  # the gathers' indices, one buffer for all steps
+    # the product with each row's coefficient in torch, on the same memory: NumPy's multiply by a (S·R, 1) column
+    # (a stride-0 broadcast) takes twice its full-array time, torch's half of NumPy's (6.5 against 12.4 µs here);
+    # an elementwise float32 product rounds the same in both
+    rows_t, coef_cols = torch.from_numpy(rows), torch.from_numpy(coefs).unsqueeze(-1).unbind(0)
     for step in range(n_active):
         j = np.abs(corr, out=magnitude).argmax(-1)  # the first maximum, a NaN counting as the maximum (as torch)
         picks[step] = j
@@ -120,7 +125,7 @@ def _pursuit_steps_numpy(c: Tensor, gram: Tensor, n_active: int) -> tuple[Tensor
         # temporary (7 against 19 µs for the rows); a flat take also replaces corr[every, j]'s two-index gather
         np.take(flat, np.add(j, row_start, out=at), out=coefs[step], mode="clip")
         np.take(gram_rows, np.add(j, row_offset, out=at), axis=0, out=rows, mode="clip")
-        np.multiply(rows, coefs[step][:, None], out=rows)
+        rows_t.mul_(coef_cols[step])
         np.subtract(corr, rows, out=corr)
     as_steps = (s, r, n_active)
     return torch.from_numpy(picks.T.reshape(as_steps)), torch.from_numpy(coefs.T.reshape(as_steps))
