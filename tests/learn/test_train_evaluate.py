@@ -25,7 +25,8 @@ SHORT = [
     *TINY_LEARNER,
 ]
 _PAPER = RunConfig().learner  # the defaults are the paper's sizes
-PAPER_SIZE = (f"learner.encoder.stage2.n_nodes={_PAPER.encoder.stage2.n_nodes}",
+PAPER_SIZE = (f"learner.encoder.stage1_nodes={_PAPER.encoder.stage1_nodes}",
+              f"learner.encoder.stage2.n_nodes={_PAPER.encoder.stage2.n_nodes}",
               f"learner.encoder.stage2.pca_dim={_PAPER.encoder.stage2.pca_dim}",
               f"learner.encoder.sparse.n_atoms={_PAPER.encoder.sparse.n_atoms}",
               f"learner.controller.actor.n_visual={_PAPER.controller.actor.n_visual}")
@@ -68,13 +69,15 @@ def test_resume_equals_uninterrupted(tmp_path, extra, train_killed_at, uninterru
 
 def test_a_run_killed_during_stage_2s_burn_in_resumes_exactly(tmp_path, train_killed_at, uninterrupted, learner_diff,
                                                              run_metrics):
-    """The burn-in's half-summed moments (in the raw input's 612 coordinates) travel in the resume checkpoint: killed
-    after the checkpoint at iteration 15, inside the burn-in (iterations 10-19), the run resumes bit for bit."""
+    """The burn-in's half-summed moments (in the raw input's coordinates: 100 + 2N, 228 for the tiny learner's 64
+    stage-1 nodes) travel in the resume checkpoint: killed after the checkpoint at iteration 15, inside the burn-in
+    (iterations 10-19), the run resumes bit for bit."""
     extra = ("train.iterations=40", "train.eval_every_it=40", "train.log_every_it=5", "train.resume_every_it=15")
     cfg, a = short_config(*extra), uninterrupted(*extra)
     train_killed_at(train, tmp_path / "b", cfg, progress=False, at=17)
     cov = load_checkpoint(tmp_path / "b" / RESUME_FILE, kind="resume")["learner"]["encoder"]["stage2"]["cov"]
-    assert cov.shape == (2, 612, 612) and cov.abs().sum() > 0
+    r_dim = 100 + 2 * cfg.learner.encoder.stage1_nodes
+    assert cov.shape == (2, r_dim, r_dim) and cov.abs().sum() > 0
     train(tmp_path / "b", resume=True, progress=False)
     assert run_metrics(a) == run_metrics(tmp_path / "b")
     assert learner_diff(a / RESUME_FILE, tmp_path / "b" / RESUME_FILE, kind="resume") == []

@@ -52,6 +52,8 @@ class EncoderConfig(Validated):
         "full", doc="span: stage 2 in the exact span of its input (docs/tuning.md §9.1): 198-d without prediction (3-4x "
         "less work), 611-d with it (1.7x less)"
     )
+    stage1_nodes: int = param(0, low=0, doc="0: the whole stage-1 map (256 nodes, the paper's); k²: its strided k x k "
+                              "sub-lattice (k dividing 16), for quick checks of the code paths (docs/model.md §3.11)")
     predictor: pred.PredictorConfig = param(default_factory=pred.PredictorConfig)
     stage2: s2.Stage2Config = param(default_factory=s2.Stage2Config)
     sparse: sc.SparseConfig = param(default_factory=sc.SparseConfig)
@@ -114,13 +116,12 @@ def init_encoder(cfg: EncoderConfig, gen: torch.Generator, device: str | torch.d
     Args:
         cfg: encoder settings.
         gen: torch generator on ``device`` (stream ``encoder.init`` of the trial's seed).
-        stage1_state: pre-trained stage-1 GASSOM (S=2, D=100); None loads the shipped bases.
+        stage1_state: pre-trained stage-1 GASSOM (S=2, D=100); None loads the shipped bases (``cfg.stage1_nodes``:
+            a sub-lattice of either, :func:`pursuit.encoder.stage1.encoder_stage1`).
     """
-    if stage1_state is None:
-        from pursuit.encoder.stage1 import load_shipped_bases
+    from pursuit.encoder.stage1 import encoder_stage1  # scipy's import only when an encoder is made
 
-        stage1_state = load_shipped_bases()
-    s1 = gs.load_state(gs.state_dict(stage1_state), device)
+    s1 = encoder_stage1(stage1_state, cfg.stage1_nodes, device)
     n = s1.bases.shape[1]
     st = EncoderState(
         stage1=s1, p_prev=torch.zeros(1, N_SCALES, N_PATCHES, n, 2, device=device),

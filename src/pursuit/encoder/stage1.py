@@ -14,15 +14,16 @@ Entry points: :func:`pretrain` (returns a GassomState), :func:`pretrain_main` (`
 from __future__ import annotations
 
 import importlib.resources
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from scipy import ndimage
 
-from pursuit.config import Validated, from_dict, param, to_dict
+from pursuit.config import ConfigError, Validated, from_dict, param, to_dict
 from pursuit.encoder import gassom as gs
 from pursuit.rng import numpy_stream, torch_stream
 from pursuit.senses.fovea import CENTRE_WINDOW_PX, FOVEA_PX, fine_window, pyramid_reduce
@@ -202,6 +203,38 @@ def load_shipped_bases() -> gs.GassomState:
         return load_bases(path)[0]
 
 
+def sub_lattice(state: gs.GassomState, n_nodes: int) -> gs.GassomState:
+    """The nodes of an evenly strided k x k sub-lattice (k² = ``n_nodes``) of a state's side x side lattice, in
+    row-major order: every (side/k)-th node along each axis, their bases, and the transition matrix between them
+    (rows renormalised) with its statistics. ``n_nodes`` equal to N returns ``state``.
+
+    Raises:
+        ConfigError: ``n_nodes`` is not k² with k dividing the lattice's side."""
+    n = state.bases.shape[1]
+    if n_nodes == n:
+        return state
+    side, k = math.isqrt(n), math.isqrt(n_nodes)
+    if k * k != n_nodes or side * side != n or k == 0 or side % k:
+        raise ConfigError(f"{n_nodes} nodes are not an evenly strided square sub-lattice of the {side} x {side} "
+                          f"lattice of {n} nodes (k x k with k dividing {side})")
+    stride = side // k
+    idx = torch.arange(n, device=state.bases.device).view(side, side)[::stride, ::stride].reshape(-1)
+    trans = state.trans.index_select(1, idx).index_select(2, idx)
+    rows = state.bases.transpose(-1, -2).index_select(1, idx)  # (S,k²,K,D): the storage layout of GassomState
+    return replace(state, bases=rows.transpose(-1, -2), trans=trans / trans.sum(-1, keepdim=True),
+                   trans_stats=state.trans_stats.index_select(1, idx).index_select(2, idx))
+
+
+def encoder_stage1(state: gs.GassomState | None, n_nodes: int, device: str | torch.device) -> gs.GassomState:
+    """The fixed stage 1 an encoder runs (``EncoderConfig.stage1_nodes`` = ``n_nodes``): ``state``, or the shipped
+    bases when None, on ``device``, and with ``n_nodes`` > 0 its :func:`sub_lattice` of that many nodes."""
+    s1 = gs.load_state(gs.state_dict(load_shipped_bases() if state is None else state), device)
+    try:
+        return sub_lattice(s1, n_nodes) if n_nodes else s1
+    except ConfigError as err:
+        raise ConfigError(f"learner.encoder.stage1_nodes: {err}") from None
+
+
 def pretrain_main(out_path: str | Path, seed: int = 0, n_updates: int = 20_000) -> dict:
     """``pursuit pretrain --out FILE``: pre-train, score (diagnostics.stage1_report) and save. Returns the
     metadata written (``pursuit pretrain --plot`` then draws the saved bases, ``pursuit.reports.bases``)."""
@@ -228,6 +261,7 @@ def pretrain_main(out_path: str | Path, seed: int = 0, n_updates: int = 20_000) 
 __all__ = [
     "STAGE1_IMAGES",
     "Stage1Config",
+    "encoder_stage1",
     "frames_to_input",
     "gaze_path",
     "load_bases",

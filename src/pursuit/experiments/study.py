@@ -87,13 +87,16 @@ class StudyConfig(Validated):
             raise ConfigError("architectures must include 'predictive' (the ablation compares against it)")
 
 
-#: a tiny learner for checks of the code paths, not of the model: a 4 x 4 stage-2 lattice per scale on a 32-d
-#: PCA-reduced whitened input (or 16 atoms; φ_v 32-d) and two small dead-leaves textures (5.2 texels per degree). The
-#: smoke preset and the tests' short runs use it; at the paper's sizes the smoke study was the test suite's largest
-#: single cost (docs/speed.md, "The smoke study's tiny learner"), and the 32-d input takes a quarter off a short run
-#: (docs/speed.md, "Stop 40")
+#: a tiny learner for checks of the code paths, not of the model: an 8 x 8 sub-lattice of the stage-1 map (stage 2's
+#: input 228 -> 256-d, still fewer rows than columns, so the burn-in sums in the input's coordinates as at the paper's
+#: sizes), a 4 x 4 stage-2 lattice per scale on a 32-d PCA-reduced whitened input (or 16 atoms; φ_v 32-d) and two
+#: small dead-leaves textures (5.2 texels per degree). The smoke preset and the tests' short runs use it; at the
+#: paper's sizes the smoke study was the test suite's largest single cost (docs/speed.md, "The smoke study's tiny
+#: learner"), the 32-d input takes a quarter off a short run (docs/speed.md, "Stop 40") and the stage-1 sub-lattice
+#: the burn-in's whitener (docs/speed.md, "Stop 43")
 TINY_LEARNER: tuple[str, ...] = (
-    "learner.encoder.stage2.n_nodes=16", "learner.encoder.stage2.pca_dim=32", "learner.encoder.sparse.n_atoms=16",
+    "learner.encoder.stage1_nodes=64", "learner.encoder.stage2.n_nodes=16", "learner.encoder.stage2.pca_dim=32",
+    "learner.encoder.sparse.n_atoms=16",
     "learner.controller.actor.n_visual=32",
     'world.textures.source="dead_leaves"', "world.textures.n_dead_leaves=2", "world.textures.size_px=[712, 474]",
 )

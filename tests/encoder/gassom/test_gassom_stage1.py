@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from pursuit.config import ConfigError
 from pursuit.encoder import diagnostics as dg
 from pursuit.encoder import gassom as gs
 from pursuit.encoder import stage1
@@ -86,3 +87,25 @@ def test_plot_bases(tmp_path):
     assert mosaic.shape == (4 * 11 + 1, 4 * 11 + 1)
     paths = plot_bases(state, tmp_path / "b.png")
     assert all(p.exists() and p.stat().st_size > 1000 for p in paths)
+
+
+def test_sub_lattice_keeps_every_strided_node_in_the_storage_layout_and_refuses_what_is_not_one():
+    state = gs.init_state(gs.GassomConfig(n_nodes=16, dim=6), 2, torch.Generator().manual_seed(0))
+    sub = stage1.sub_lattice(state, 4)  # the 2 x 2 sub-lattice of the 4 x 4: nodes (0,0), (0,2), (2,0), (2,2)
+    assert torch.equal(sub.bases, state.bases[:, [0, 2, 8, 10]])
+    assert sub.bases.transpose(-1, -2).is_contiguous()  # as GassomState stores bases (no copy per projection)
+    kept = state.trans[:, [0, 2, 8, 10]][:, :, [0, 2, 8, 10]]
+    assert torch.allclose(sub.trans, kept / kept.sum(-1, keepdim=True)) and torch.equal(sub.step, state.step)
+    assert stage1.sub_lattice(state, 16) is state
+    for n in (3, 9, 0):  # not square, not dividing the side, empty
+        with pytest.raises(ConfigError, match="sub-lattice"):
+            stage1.sub_lattice(state, n)
+
+
+def test_an_encoders_stage1_sub_lattice_is_named_by_its_setting_when_it_is_not_one():
+    from pursuit.encoder.pathway import EncoderConfig, init_encoder
+
+    enc = init_encoder(EncoderConfig(stage1_nodes=64), torch.Generator().manual_seed(0))
+    assert enc.stage1.bases.shape == (2, 64, 100, 2) and enc.p_prev.shape[-2] == 64
+    with pytest.raises(ConfigError, match="learner.encoder.stage1_nodes: 48 nodes are not"):
+        init_encoder(EncoderConfig(stage1_nodes=48), torch.Generator().manual_seed(0))

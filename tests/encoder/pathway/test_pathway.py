@@ -98,11 +98,13 @@ def test_bench_encoder_runs():
     assert stage1["limit_ms"] > 0 and stage1["ratio_to_limit"] > 0
 
 
-@pytest.mark.parametrize("architecture, pca_dim", [("predictive", 0), ("no_prediction", 0), ("predictive", 256)])
-def test_the_counted_arithmetic_is_the_arithmetic_that_runs(architecture, pca_dim):
+@pytest.mark.parametrize("architecture, pca_dim, stage1_nodes", [("predictive", 0, 0), ("no_prediction", 0, 0),
+                                                                  ("predictive", 256, 0), ("predictive", 32, 64)])
+def test_the_counted_arithmetic_is_the_arithmetic_that_runs(architecture, pca_dim, stage1_nodes):
     """encoder_flops counts the matrix work from the shapes; the products one learning step dispatches, recorded,
-    add up to the same (the rest of the count is O(D·N) orthonormalisation); also on the PCA-reduced input."""
-    cfg = pw.EncoderConfig(architecture=architecture, stage2=s2.Stage2Config(pca_dim=pca_dim))
+    add up to the same (the rest of the count is O(D·N) orthonormalisation); also on the PCA-reduced input and on a
+    stage-1 sub-lattice (the tests' tiny learner)."""
+    cfg = pw.EncoderConfig(architecture=architecture, stage2=s2.Stage2Config(pca_dim=pca_dim), stage1_nodes=stage1_nodes)
     step = cost._bench_parts(cfg, torch.Generator().manual_seed(0), torch.device("cpu"))["encoder_ms"]
     recorded = sum(g.flops for g in cost.record_gemms(step))
     assert recorded == pytest.approx(cost.encoder_flops(cfg), rel=0.01)
