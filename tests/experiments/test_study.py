@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from pursuit.cli import main
-from pursuit.config import ConfigError
+from pursuit.config import ConfigError, apply_overrides
 from pursuit.experiments.study import config_hash, grid, study_config
+from pursuit.learn.run_config import RunConfig
 from pursuit.reports.figures import FIGURES
 from pursuit.reproduce import prepare_study, reproduce
 
@@ -103,6 +104,9 @@ def test_runs_are_named_by_their_config_and_trials_differ_only_in_seed():
     again = grid(study_config("paper"))
     assert [s.run_id for s in specs] == [s.run_id for s in again]
     assert config_hash(specs[0].config) != config_hash(grid(study_config("paper", ["iterations=1000"]))[0].config)
+    # a setting added later, at its default, keeps the names of the runs cached before it existed
+    assert config_hash(RunConfig()) == "a37841d5f4"
+    assert config_hash(apply_overrides(RunConfig(), ["learner.encoder.stage1_nodes=64"])) != "a37841d5f4"
 
 
 def test_analyse_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):

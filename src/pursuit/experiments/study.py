@@ -148,9 +148,12 @@ def config_hash(cfg: RunConfig) -> str:
     """10 hex digits of the SHA-256 of the resolved config (canonical JSON): equal configs share a cache entry.
 
     ``train.device`` is left out: where the learner computes is not part of the experiment (and runs cached
-    before the setting existed keep their names)."""
+    before the setting existed keep their names); so is ``learner.encoder.stage1_nodes`` when 0 (the whole map, what
+    every run cached before the setting existed used)."""
     d = to_dict(cfg)
     d["train"].pop("device", None)
+    if not d["learner"]["encoder"].get("stage1_nodes"):
+        d["learner"]["encoder"].pop("stage1_nodes", None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
