@@ -32,6 +32,9 @@ def _format_gemm_limits(limits: dict) -> list[str]:
     """Each part against the GEMMs it runs, then every GEMM shape once with this machine's rate for it."""
     lines = [f"  {part}: GEMMs {row['gemm_mflop']:.1f} MFLOP, limit {row['limit_ms']:.2f} ms at each shape's best "
              f"rate, ratio {row['ratio_to_limit']:.2f} (achieved {row['achieved_gflops']:.1f} GFLOP/s)"
+             + (f"; {row['ops']:.0f} other operators ({row['op_mbytes']:.1f} MB) and {row['views']:.0f} views, floor "
+                f"{row['floor_ms']:.2f} ms, ratio to limit + floor {row['ratio_to_limit_and_floor']:.2f}"
+                if "floor_ms" in row else "")
              for part, row in limits.items()]
     shapes = {(*g["shape"], g["layout"]): g for row in limits.values() for g in row["gemms"]}
     lines += [f"    GEMM {'x'.join(map(str, shape[:4]))} {shape[4]} (batch x m x k x n, layout): {g['mflop']:.2f} "

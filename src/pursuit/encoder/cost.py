@@ -269,6 +269,20 @@ def gemm_limits(parts: dict[str, Callable[[], object]], times_ms: dict[str, floa
     return out
 
 
+def _op_floor(fn: Callable[[], object], time_ms: float, limit_ms: float) -> dict[str, float]:
+    """The operators other than GEMMs that one call of ``fn()`` dispatches through torch (``ops``, ``views``, the
+    ``op_mbytes`` they pass) and their ``floor_ms`` at this machine's least cost per operator and in-cache bandwidth
+    (:func:`op_floor_rates`, as the training row's floor), and ``time_ms`` against ``limit_ms`` plus that floor. A
+    lower bound: work outside torch's dispatch (the matching pursuit's NumPy steps) is not in it."""
+    recorder, rates = OpRecorder(), op_floor_rates()
+    with recorder:
+        fn()
+    floor = (recorder.n_ops * rates["op_us"] + recorder.n_views * rates["view_us"]) / 1e3 \
+        + recorder.bytes / rates["cache_gbps"] / 1e6
+    return {"ops": float(recorder.n_ops), "views": float(recorder.n_views), "op_mbytes": recorder.bytes / 1e6,
+            "floor_ms": floor, "ratio_to_limit_and_floor": time_ms / (limit_ms + floor)}
+
+
 def _learning_state(cfg: EncoderConfig, gen: torch.Generator, device: torch.device) -> EncoderState:
     """A random-stage-1 encoder already in the stage-2 learning phase (identity whitener, or its first k columns
     with ``stage2.pca_dim`` = k), for timing."""
@@ -337,12 +351,16 @@ def bench_encoder(cfg: EncoderConfig, n_iter: int = 30, device: str | torch.devi
     transition update), ``sparse_ms`` (sparse coder step), ``encoder_ms`` (``encode_step`` of
     ``cfg.architecture``), ``encoder_mflop``, ``matmul_gflops`` and ``ratio_to_matmul`` (encoder time divided by
     the time its arithmetic takes at the measured matmul rate), and ``gemm_limits``: per part, the limit of its own
-    GEMMs at this machine's rate for each shape (:func:`gemm_limits`). Uses the caller's torch thread setting.
+    GEMMs at this machine's rate for each shape (:func:`gemm_limits`), on a CPU for the whole encoder also its other
+    operators' floor and its ratio to limit + floor (:func:`_op_floor`). Uses the caller's torch thread setting.
     """
     dev = torch.device(device)
     parts = _bench_parts(cfg, torch.Generator(device=dev).manual_seed(0), dev)
     res: dict[str, Any] = {name: _time_ms(fn, n_iter, dev) for name, fn in parts.items()}
     res["gemm_limits"] = gemm_limits(parts, res, max(n_iter, 5), dev)
+    if dev.type == "cpu":
+        res["gemm_limits"]["encoder_ms"].update(_op_floor(parts["encoder_ms"], res["encoder_ms"],
+                                                          res["gemm_limits"]["encoder_ms"]["limit_ms"]))
     res["encoder_mflop"] = encoder_flops(cfg) / 1e6
     res["matmul_gflops"] = matmul_gflops(dev)
     res["ratio_to_matmul"] = res["encoder_ms"] / (res["encoder_mflop"] / res["matmul_gflops"])

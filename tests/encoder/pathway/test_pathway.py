@@ -96,6 +96,12 @@ def test_bench_encoder_runs():
     stage1 = limits["stage1_projection_ms"]
     assert [g["shape"] for g in stage1["gemms"]] == [[2, 100, 100, 512]]  # (S, P, d)(d, 2N): one GEMM per scale
     assert stage1["limit_ms"] > 0 and stage1["ratio_to_limit"] > 0
+    # the whole encoder also against its limit plus the floor of its other operators (the training row's floor)
+    enc = limits["encoder_ms"]
+    assert enc["ops"] > 100 and enc["views"] > 0 and enc["op_mbytes"] > 0 and enc["floor_ms"] > 0
+    assert enc["ratio_to_limit_and_floor"] == pytest.approx(res["encoder_ms"] / (enc["limit_ms"] + enc["floor_ms"]))
+    assert enc["ratio_to_limit_and_floor"] < enc["ratio_to_limit"]
+    assert "floor_ms" not in stage1
 
 
 @pytest.mark.parametrize("architecture, pca_dim, stage1_nodes", [("predictive", 0, 0), ("no_prediction", 0, 0),
