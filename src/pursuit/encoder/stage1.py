@@ -272,6 +272,7 @@ __all__ = [
     "pretrain_main",
     "save_bases",
     "stimulus_chunks",
+    "sub_lattice",
     "whiten",
     "windows",
 ]
