@@ -52,8 +52,8 @@ class EncoderConfig(Validated):
         "full", doc="span: stage 2 in the exact span of its input (docs/tuning.md §9.1): 198-d without prediction (3-4x "
         "less work), 611-d with it (1.7x less)"
     )
-    stage1_nodes: int = param(0, low=0, doc="0: the whole stage-1 map (256 nodes, the paper's); k²: its strided k x k "
-                              "sub-lattice (k dividing 16), for quick checks of the code paths (docs/model.md §3.11)")
+    stage1_nodes: Literal[0, 1, 4, 16, 64, 256] = param(0, doc="0: the whole stage-1 map (256 nodes, the paper's); k²: its "
+                                                        "strided k x k sub-lattice, for quick checks (docs/model.md §3.11)")
     predictor: pred.PredictorConfig = param(default_factory=pred.PredictorConfig)
     stage2: s2.Stage2Config = param(default_factory=s2.Stage2Config)
     sparse: sc.SparseConfig = param(default_factory=sc.SparseConfig)

@@ -102,10 +102,13 @@ def test_sub_lattice_keeps_every_strided_node_in_the_storage_layout_and_refuses_
             stage1.sub_lattice(state, n)
 
 
-def test_an_encoders_stage1_sub_lattice_is_named_by_its_setting_when_it_is_not_one():
+def test_an_encoders_stage1_sub_lattice_and_the_settings_it_refuses():
     from pursuit.encoder.pathway import EncoderConfig, init_encoder
 
     enc = init_encoder(EncoderConfig(stage1_nodes=64), torch.Generator().manual_seed(0))
     assert enc.stage1.bases.shape == (2, 64, 100, 2) and enc.p_prev.shape[-2] == 64
-    with pytest.raises(ConfigError, match="learner.encoder.stage1_nodes: 48 nodes are not"):
-        init_encoder(EncoderConfig(stage1_nodes=48), torch.Generator().manual_seed(0))
+    with pytest.raises(ConfigError, match="stage1_nodes = 48 .* one of 0, 1, 4, 16, 64, 256"):
+        EncoderConfig(stage1_nodes=48)  # refused before a run folder is made
+    small = gs.init_state(gs.GassomConfig(n_nodes=16), 2, torch.Generator().manual_seed(0))
+    with pytest.raises(ConfigError, match="learner.encoder.stage1_nodes: 64 nodes are not .* 4 x 4 lattice"):
+        init_encoder(EncoderConfig(stage1_nodes=64), torch.Generator().manual_seed(0), stage1_state=small)
