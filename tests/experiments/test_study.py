@@ -104,9 +104,25 @@ def test_runs_are_named_by_their_config_and_trials_differ_only_in_seed():
     again = grid(study_config("paper"))
     assert [s.run_id for s in specs] == [s.run_id for s in again]
     assert config_hash(specs[0].config) != config_hash(grid(study_config("paper", ["iterations=1000"]))[0].config)
-    # a setting added later, at its default, keeps the names of the runs cached before it existed
-    assert config_hash(RunConfig()) == "a37841d5f4"
-    assert config_hash(apply_overrides(RunConfig(), ["learner.encoder.stage1_nodes=64"])) != "a37841d5f4"
+
+
+def test_a_setting_added_later_keeps_at_its_default_the_names_of_runs_cached_before_it(monkeypatch):
+    """learner.encoder.stage1_nodes at its default hashes as a config from before the setting existed (its
+    serialised form without the key); set, it names another run."""
+    import pursuit.experiments.study as study
+
+    now = config_hash(RunConfig())
+    real = study.to_dict
+
+    def before_the_setting(cfg):
+        d = real(cfg)
+        del d["learner"]["encoder"]["stage1_nodes"]
+        return d
+
+    monkeypatch.setattr(study, "to_dict", before_the_setting)
+    assert config_hash(RunConfig()) == now
+    monkeypatch.undo()
+    assert config_hash(apply_overrides(RunConfig(), ["learner.encoder.stage1_nodes=64"])) != now
 
 
 def test_analyse_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):

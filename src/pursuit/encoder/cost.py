@@ -32,15 +32,15 @@ from pursuit.encoder.patches import N_PATCHES, PATCH_DIM, extract_patches
 from pursuit.encoder.pathway import N_SCALES, EncoderConfig, EncoderState, encode_step, init_encoder, stage2_config
 
 
-def encoder_flops(cfg: EncoderConfig, n_nodes: int | None = None) -> int:
+def encoder_flops(cfg: EncoderConfig) -> int:
     """Arithmetic (FLOP, multiply-add = 2) of one learning iteration for one env at the paper's sizes, with
-    ``n_nodes`` stage-1 nodes (None: ``cfg.stage1_nodes``, or the shipped map's 256 when that is 0).
+    ``cfg.stage1_nodes`` stage-1 nodes (the shipped map's 256 when that is 0).
 
     Counts the matrix work: stage-1 projection, reward, predictor forward + SGD, stage-2 whitening, projection,
     HMM, basis and transition updates (or the sparse coder). Normalisations and Gram-Schmidt are O(D·N) extras.
     """
     s, p, d = N_SCALES, N_PATCHES, PATCH_DIM
-    n_nodes = n_nodes or cfg.stage1_nodes or 256
+    n_nodes = cfg.stage1_nodes or 256
     f = 2 * s * p * d * 2 * n_nodes + 3 * s * p * n_nodes * 2  # stage 1 (Eq. 2) + reward (Eq. 12)
     if cfg.architecture == "sparse_coding":
         c = cfg.sparse
